@@ -1,0 +1,1 @@
+"""Reasoning driving VLMs trained with GRPO: local and Ray runtimes."""

@@ -1,0 +1,245 @@
+"""The one typed schema of every recipe, with every default in one place.
+
+Recipes in ``recipes/`` list only what they change; ``r2dist.recipes`` merges
+them over these defaults with omegaconf, so an unknown key or a wrong type is
+an error that names the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class DataConfig:
+    """Where samples come from and how prompts are written."""
+
+    # "synthetic": generate train/eval sets into cache_dir (cached by content);
+    # "disk": read train_path / eval_path (dataset directories, see README).
+    source: str = "synthetic"
+    train_path: str = ""
+    eval_path: str = ""
+    cache_dir: str = "~/.cache/r2dist/data"
+    synthetic_train: int = 2000
+    synthetic_eval: int = 200
+    synthetic_seed: int = 0
+    image_size: int = 112
+    # CoT written for SFT when a sample has none: full | brief | no_structure |
+    # no_reflection | none (answer only).
+    cot_style: str = "full"
+    decimals: int = 2  # digits after the point in prompts and answers
+    # Prompt text: "paper" follows the authors' prompts; "brief" is a short form
+    # for the tiny local model.
+    prompt_style: str = "paper"
+    # Add a one-line text summary of the image cues (light, lead gap) to the
+    # prompt: for tiny models whose vision tower cannot learn them in minutes.
+    scene_hints: bool = False
+
+
+@dataclass
+class TinyModelConfig:
+    """A random-weight Qwen2.5-VL small enough to train on 2 CPUs."""
+
+    hidden_size: int = 128
+    num_layers: int = 4
+    num_heads: int = 4
+    num_kv_heads: int = 2
+    intermediate_size: int = 512
+    vision_hidden_size: int = 64
+    vision_depth: int = 2
+    vision_heads: int = 4
+    vocab_size: int = 512  # the locally trained tokenizer's target size
+
+
+@dataclass
+class ModelConfig:
+    """The policy: an HF id or path, or "tiny" for the local random model."""
+
+    name_or_path: str = "tiny"
+    tiny: TinyModelConfig = field(default_factory=TinyModelConfig)
+    dtype: str = "float32"  # float32 | bfloat16
+    min_pixels: int = 3136
+    max_pixels: int = 401408
+    attn_implementation: str = "sdpa"
+    gradient_checkpointing: bool = False
+    freeze_vision: bool = False
+
+
+@dataclass
+class RolloutConfig:
+    """Generation: engine, group size and sampling."""
+
+    engine: str = "hf"  # hf | vllm
+    num_workers: int = 1
+    group_size: int = 6  # G
+    temperature: float = 1.0
+    top_p: float = 1.0
+    max_new_tokens: int = 4096
+    tensor_parallel_size: int = 1
+    gpu_memory_utilization: float = 0.5
+    sleep_when_idle: bool = False  # vLLM sleep/wake when colocated
+
+
+@dataclass
+class RewardConfig:
+    """Physics-grounded accuracy reward + format reward (SPEC §4)."""
+
+    lambda_pos: float = 1.0
+    lambda_ste: float = 1.0
+    lambda_vel: float = 1.0
+    lambda_tem: float = 1.0
+    use_pos: bool = True
+    use_ste: bool = True
+    use_vel: bool = True
+    use_tem: bool = True
+    use_format: bool = True
+    transform: str = "inv"  # inv: 1/(1+P) | exp: exp(-P) | neg: -P
+    neg_floor: float = -100.0  # r_acc of an unparseable answer under "neg"
+    steering: str = "heading"  # heading | bicycle
+    wheelbase: float = 2.588  # metres, for the bicycle steering and feasibility
+    heading_eps: float = 0.05  # metres: shorter segments carry the previous heading
+    # "module:function" of a user reward (see r2dist.rewards.registry); empty = built-in.
+    custom: str = ""
+    num_workers: int = 1
+    timeout_s: float = 30.0
+
+
+@dataclass
+class AlgorithmConfig:
+    """GRPO math (SPEC §3)."""
+
+    advantage_std: str = "sample"  # sample | population | none
+    kl_estimator: str = "k3"  # k3 | k1 | k2
+    kl_coef: float = 0.04  # beta
+    kl_clamp: float = 10.0
+    clip_eps_low: float = 0.2
+    clip_eps_high: float = 0.2
+    loss_agg: str = "seq-mean-token-mean"  # | token-mean | seq-mean-token-sum-norm
+    num_iterations: int = 1
+    norm_length: int = 0  # for seq-mean-token-sum-norm; 0 = rollout.max_new_tokens
+
+
+@dataclass
+class SFTConfig:
+    """Stage 1: supervised fine-tuning on the CoT data."""
+
+    steps: int = 100
+    batch_size: int = 8  # samples per optimizer step (micro_batch x accumulation)
+    micro_batch_size: int = 8
+    lr: float = 1e-5
+    min_lr_ratio: float = 0.1
+    warmup_steps: int = 0
+    schedule: str = "cosine"  # cosine | constant | linear
+    weight_decay: float = 0.0
+    max_grad_norm: float = 1.0
+
+
+@dataclass
+class GRPOConfig:
+    """Stage 2: the GRPO loop's schedule."""
+
+    steps: int = 750
+    prompts_per_step: int = 8  # total accumulated batch of prompts
+    micro_batch_size: int = 12  # responses per learner forward
+    lr: float = 5e-7
+    min_lr_ratio: float = 0.0
+    warmup_steps: int = 0
+    schedule: str = "cosine"
+    weight_decay: float = 0.01
+    max_grad_norm: float = 5.0
+    log_samples_every: int = 10  # wandb table of sampled responses
+
+
+@dataclass
+class LearnerConfig:
+    """The training engine."""
+
+    backend: str = "deepspeed"  # deepspeed | torch
+    zero_stage: int = 3
+    num_ranks: int = 1
+    offload_optimizer: bool = False
+    optimizer: str = "adamw"
+
+
+@dataclass
+class EvalConfig:
+    """Held-out evaluation before and after each stage."""
+
+    enabled: bool = True
+    num_samples: int = 200  # 0 = the whole eval split
+    protocols: list[str] = field(default_factory=lambda: ["stp3", "uniad", "autodrive_r2"])
+    max_new_tokens: int = 4096
+    batch_size: int = 16
+    every_n_steps: int = 0  # 0 = only at stage boundaries
+    num_plots: int = 4
+
+
+@dataclass
+class LoggingConfig:
+    """Console, metrics.jsonl and wandb."""
+
+    wandb: bool = True
+    wandb_mode: str = "offline"  # offline | online | disabled
+    project: str = "r2dist"
+    run_name: str = ""
+    log_every: int = 1
+    progress: bool = True
+
+
+@dataclass
+class CheckpointConfig:
+    """Checkpoints under OUTPUT_DIR/checkpoints/step_N."""
+
+    every_n_steps: int = 50
+    keep_last: int = 2
+
+
+@dataclass
+class RayConfig:
+    """Placement under runtime=ray (see docs/ray.md)."""
+
+    address: str = "auto"
+    # Logical CPUs reserved per actor. A GRPO step runs its phases one after
+    # another, so rollout and reward need less than the learner; these defaults
+    # fit the smoke recipe (1 learner, 1 rollout, 1 reward) in `ray start --head`
+    # on a 2-core machine.
+    num_cpus_per_rollout: float = 0.5
+    num_gpus_per_rollout: float = 0.0
+    num_cpus_per_reward: float = 0.5
+    num_cpus_per_learner: float = 1.0
+    num_gpus_per_learner: float = 0.0
+    # Rollout worker i shares a placement bundle (and its GPU) with learner rank i.
+    colocate: bool = False
+    sync_bucket_mb: int = 64
+    # Restarts of a dead rollout or reward actor before the run gives up on it
+    # (learner ranks are never restarted: ZeRO-3 shards cannot be rebuilt).
+    max_restarts: int = 3
+    # Seconds a weight-sync broadcast may wait for a peer before it fails.
+    sync_timeout_s: float = 300.0
+    # Seconds to wait for the cluster to grant the placement group.
+    placement_timeout_s: float = 120.0
+
+
+@dataclass
+class Config:
+    """A whole run."""
+
+    seed: int = 0
+    output_dir: str = "outputs/run"
+    runtime: str = "local"  # local | ray
+    stages: list[str] = field(default_factory=lambda: ["sft", "grpo"])
+    # auto: continue the run in output_dir if there is one; none: start afresh
+    # (deletes that run's files); or a PATH to a checkpoint directory.
+    resume: str = "auto"
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    sft: SFTConfig = field(default_factory=SFTConfig)
+    grpo: GRPOConfig = field(default_factory=GRPOConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    ray: RayConfig = field(default_factory=RayConfig)

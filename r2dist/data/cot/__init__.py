@@ -1,0 +1,1 @@
+"""Four-step chain-of-thought data: template teacher, validators, HTTP clients, builder."""

@@ -1,0 +1,297 @@
+"""Recipes: YAML files merged over the typed schema in ``r2dist.config``.
+
+A recipe lists only what it changes from the defaults in ``Config``; it may
+``extends: other`` (a chain, cycles refused). Dotted ``key=value`` overrides
+come last. Every value is checked as it is applied, leaf by leaf, so an error
+names the exact key and the file (or override) that set it; a typo gets a
+close-match suggestion instead of being silently ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import typing
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+import r2dist
+from r2dist.config import Config
+
+RECIPES_ENV = "R2DIST_RECIPES"
+_SUFFIXES = (".yaml", ".yml")
+
+# The allowed values of every enumerated field; for list fields, of each item.
+CHOICES: dict[str, tuple[Any, ...]] = {
+    "runtime": ("local", "ray"),
+    "stages": ("sft", "grpo"),
+    "data.source": ("synthetic", "disk"),
+    "data.cot_style": ("full", "brief", "no_structure", "no_reflection", "none"),
+    "data.prompt_style": ("paper", "brief"),
+    "model.dtype": ("float32", "bfloat16"),
+    "model.attn_implementation": ("sdpa", "eager", "flash_attention_2"),
+    "rollout.engine": ("hf", "vllm"),
+    "reward.transform": ("inv", "exp", "neg"),
+    "reward.steering": ("heading", "bicycle"),
+    "algorithm.advantage_std": ("sample", "population", "none"),
+    "algorithm.kl_estimator": ("k3", "k1", "k2"),
+    "algorithm.loss_agg": ("seq-mean-token-mean", "token-mean", "seq-mean-token-sum-norm"),
+    "sft.schedule": ("cosine", "constant", "linear"),
+    "grpo.schedule": ("cosine", "constant", "linear"),
+    "learner.backend": ("deepspeed", "torch"),
+    "learner.zero_stage": (0, 1, 2, 3),
+    "eval.protocols": ("stp3", "uniad", "autodrive_r2"),
+    "logging.wandb_mode": ("offline", "online", "disabled"),
+}
+
+
+class RecipeError(ValueError):
+    """A recipe or override that cannot make a valid ``Config``; the message says why."""
+
+
+def recipe_dirs() -> list[Path]:
+    """Directories searched for recipe names: ``$R2DIST_RECIPES`` entries first, then the repo's."""
+    extra = [Path(p).expanduser() for p in os.environ.get(RECIPES_ENV, "").split(os.pathsep) if p]
+    return [*extra, Path(r2dist.__file__).resolve().parent.parent / "recipes"]
+
+
+def available_recipes() -> list[str]:
+    """Names (relative paths without suffix, searched recursively) of every findable recipe."""
+    names = set()
+    for root in recipe_dirs():
+        if root.is_dir():
+            for path in root.rglob("*"):
+                if path.suffix in _SUFFIXES and path.is_file():
+                    names.add(path.relative_to(root).with_suffix("").as_posix())
+    return sorted(names)
+
+
+def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
+    """Resolve ``recipe`` (a name or a YAML path), its ``extends`` chain and ``overrides``."""
+    cfg = OmegaConf.structured(Config)
+    origin: dict[str, str] = {}
+    for source, layer in [*_recipe_chain(recipe), *_override_layers(overrides)]:
+        for key, value in _leaves(layer, Config, "", source):
+            _apply(cfg, key, value, source)
+            origin[key] = source
+    try:
+        result = OmegaConf.to_object(cfg)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", "") or "?"
+        problem = str(exc).splitlines()[0]
+        raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
+    assert isinstance(result, Config)
+    _check_choices(result, origin)
+    return result
+
+
+def config_to_dict(cfg: Config) -> dict[str, Any]:
+    """The config as plain nested dicts and lists (for YAML, JSON and wandb)."""
+    return dataclasses.asdict(cfg)
+
+
+def save_config(cfg: Config, path: str | Path) -> None:
+    """Write the resolved config; the file loads back as a recipe to the same ``Config``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=False)
+    path.write_text("# resolved r2dist config: every value, defaults included\n" + text)
+
+
+# --- finding and reading recipe files ----------------------------------------------------------
+
+
+def _display(path: Path) -> str:
+    """A path as the user would type it: relative to the working directory when inside it."""
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def _find(name: str, origin: Path | None) -> Path:
+    """The file for a recipe name or path; ``origin`` is the file that extends it, if any."""
+    near = origin.parent if origin is not None else None
+    if name.endswith(_SUFFIXES):
+        candidates = [Path(name).expanduser()]
+        if near is not None and not Path(name).is_absolute():
+            candidates.insert(0, near / name)
+    else:
+        roots = ([near] if near is not None else []) + recipe_dirs()
+        candidates = [root / f"{name}{suffix}" for root in roots for suffix in _SUFFIXES]
+    for path in candidates:
+        if path.is_file():
+            return path.resolve()
+    where = f" (extended by {_display(origin)})" if origin is not None else ""
+    listing = ", ".join(available_recipes()) or "none"
+    raise RecipeError(f"unknown recipe '{name}'{where}; available: {listing}")
+
+
+def _read(path: Path) -> dict[str, Any]:
+    """One YAML file as a mapping; malformed YAML is reported with its line."""
+    try:
+        data = OmegaConf.load(path)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise RecipeError(f"malformed YAML in {_display(path)}{line}: {problem}") from None
+    except OmegaConfBaseException as exc:
+        raise RecipeError(f"cannot read {_display(path)}: {exc}") from None
+    if not isinstance(data, DictConfig):
+        raise RecipeError(f"{_display(path)} must hold a mapping of config keys")
+    container = OmegaConf.to_container(data, resolve=False)
+    assert isinstance(container, dict)
+    return container
+
+
+def _recipe_chain(recipe: str) -> list[tuple[str, dict[str, Any]]]:
+    """(source, layer) from the root of the ``extends`` chain down to ``recipe`` itself."""
+    chain: list[tuple[str, dict[str, Any]]] = []
+    seen: list[Path] = []
+    path = _find(recipe, None)
+    while True:
+        if path in seen:
+            loop = " -> ".join(_display(p) for p in [*seen, path])
+            raise RecipeError(f"recipe cycle: {loop}")
+        seen.append(path)
+        layer = _read(path)
+        parent = layer.pop("extends", None)
+        chain.append((_display(path), layer))
+        if parent is None:
+            return chain[::-1]
+        if not isinstance(parent, str) or not parent:
+            raise RecipeError(f"'extends' in {_display(path)} must be one recipe name or path")
+        path = _find(parent, path)
+
+
+def _parse_value(text: str, item: str) -> Any:
+    """An override value as a YAML scalar or list; an empty value is the empty string."""
+    if not text.strip():
+        return ""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise RecipeError(f"cannot parse the value of override '{item}' as YAML") from None
+
+
+def _override_layers(overrides: Sequence[str]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Each ``a.b.c=value`` as its own nested layer, so errors name the override."""
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise RecipeError(f"override '{item}' must have the form key=value")
+        layer: dict[str, Any] = {}
+        node = layer
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = _parse_value(text, item)
+        yield f"override '{item}'", layer
+
+
+# --- checking keys, types and choices ---------------------------------------------------------
+
+
+def _fields(section: type) -> dict[str, Any]:
+    """Field name -> resolved type of a schema dataclass."""
+    hints = typing.get_type_hints(section)
+    return {f.name: hints[f.name] for f in dataclasses.fields(section)}
+
+
+def _all_keys(section: type, prefix: str = "") -> Iterator[str]:
+    """Every dotted key of the schema below ``section``, sections included."""
+    for name, kind in _fields(section).items():
+        yield prefix + name
+        if dataclasses.is_dataclass(kind):
+            yield from _all_keys(kind, f"{prefix}{name}.")
+
+
+def _unknown_key(key: str, section: type, prefix: str, source: str) -> RecipeError:
+    """An error for ``key`` naming the closest valid key of its section (or elsewhere)."""
+    valid = [prefix + name for name in _fields(section)]
+    leaf = key.rsplit(".", 1)[-1]  # first: a right name in the wrong section, e.g. grpo.kl_coef
+    close = [k for k in _all_keys(Config) if k.rsplit(".", 1)[-1] == leaf][:1]
+    close = close or difflib.get_close_matches(key, valid, n=1, cutoff=0.6)
+    hint = f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(valid)}"
+    return RecipeError(f"unknown key '{key}' in {source}{hint}")
+
+
+def _type_name(kind: Any) -> str:
+    if dataclasses.is_dataclass(kind):
+        return "a section"
+    return kind.__name__ if isinstance(kind, type) and not typing.get_args(kind) else str(kind)
+
+
+def _shown(value: Any) -> str:
+    return "null" if value is None else repr(value)
+
+
+def _leaves(
+    layer: Mapping[str, Any], section: type, prefix: str, source: str
+) -> Iterator[tuple[str, Any]]:
+    """Dotted (key, value) pairs of a layer, checking every key against the schema."""
+    fields = _fields(section)
+    for name, value in layer.items():
+        key = f"{prefix}{name}"
+        if name not in fields:
+            raise _unknown_key(key, section, prefix, source)
+        kind = fields[name]
+        if dataclasses.is_dataclass(kind):
+            if value is None:  # an emptied section (all its lines commented out)
+                continue
+            if not isinstance(value, Mapping):
+                raise RecipeError(f"key '{key}' in {source} is a section; got {_shown(value)}")
+            yield from _leaves(value, kind, f"{key}.", source)
+        elif isinstance(value, Mapping):
+            raise RecipeError(f"key '{key}' in {source} expects {_type_name(kind)}, got a mapping")
+        else:
+            yield key, value
+
+
+def _field_type(key: str) -> Any:
+    kind: Any = Config
+    for part in key.split("."):
+        kind = _fields(kind)[part]
+    return kind
+
+
+def _apply(cfg: DictConfig, key: str, value: Any, source: str) -> None:
+    """Set one leaf; omegaconf converts what it safely can and refuses the rest."""
+    try:
+        OmegaConf.update(cfg, key, value, merge=True)
+    except OmegaConfBaseException:
+        expected = _type_name(_field_type(key))
+        raise RecipeError(
+            f"key '{key}' in {source} expects {expected}, got {_shown(value)}"
+        ) from None
+
+
+def _lookup(cfg: Config, key: str) -> Any:
+    value: Any = cfg
+    for part in key.split("."):
+        value = getattr(value, part)
+    return value
+
+
+def _check_choices(cfg: Config, origin: Mapping[str, str]) -> None:
+    """Refuse a value of an enumerated field outside its table entry in ``CHOICES``."""
+    for key, allowed in CHOICES.items():
+        value = _lookup(cfg, key)
+        for item in value if isinstance(value, list) else [value]:
+            if item in allowed:
+                continue
+            source = origin.get(key, "the defaults")
+            listing = ", ".join(repr(a) for a in allowed)
+            close = difflib.get_close_matches(str(item), [str(a) for a in allowed], n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise RecipeError(
+                f"key '{key}' in {source} must be one of {listing}; got {item!r}{hint}"
+            )

@@ -1,0 +1,14 @@
+"""Format + physics-grounded accuracy rewards (SPEC §4) and the reward registry."""
+
+from r2dist.rewards.batch import RewardBatch
+from r2dist.rewards.physics import check_reward_config, score_batch, score_trajectories
+from r2dist.rewards.registry import RewardFn, load_reward_fn
+
+__all__ = [
+    "RewardBatch",
+    "RewardFn",
+    "check_reward_config",
+    "load_reward_fn",
+    "score_batch",
+    "score_trajectories",
+]

@@ -1,0 +1,230 @@
+"""Rollouts with vLLM on GPUs: the same ``RolloutEngine`` interface as the HF engine.
+
+The only module that imports vLLM, and only when an engine is built: a CPU
+install imports it never (``rollout.engine=hf`` there). Images go in as the
+resized image rebuilt from the prompt's patches (see ``vllm_inputs``), so vLLM
+and the learner see the same pixels and the same number of image tokens.
+
+Colocated with the learner (``rollout.sleep_when_idle``), the engine sleeps
+after each ``generate`` (level 1: weights to CPU, KV cache dropped), wakes its
+weights alone to receive a sync, and wakes fully for the next ``generate``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from r2dist.config import Config
+from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
+from r2dist.rollout.base import SamplingParams
+from r2dist.rollout.vllm_inputs import (
+    SampledGeneration,
+    prompt_seed,
+    response_logprobs,
+    sampling_kwargs,
+    to_generations,
+    vllm_prompt,
+)
+from r2dist.rollout.vllm_sync import EXTENSION, ipc_handle
+from r2dist.runtime.buckets import BucketSpec, check_version, pack, plan_buckets
+
+log = logging.getLogger(__name__)
+
+# Longest prompt the engine must hold: the authors' run script allows 16384.
+MAX_PROMPT_TOKENS = 16384
+INSTALL_HINT = (
+    "rollout.engine=vllm needs vLLM, which is not installed here: on a GPU node run "
+    "pip install -e '.[gpu]' (see docs/gpu.md); machines without a GPU use rollout.engine=hf"
+)
+
+
+def import_vllm() -> Any:
+    try:
+        import vllm
+    except ImportError as exc:
+        raise ImportError(INSTALL_HINT) from exc
+    return vllm
+
+
+def max_model_len(model_path: str | Path, max_new_tokens: int) -> int:
+    """Prompt budget + response budget, within the model's position range."""
+    from transformers import AutoConfig
+
+    cfg = AutoConfig.from_pretrained(str(model_path))
+    text = getattr(cfg, "text_config", cfg)
+    return min(int(text.max_position_embeddings), MAX_PROMPT_TOKENS + max_new_tokens)
+
+
+def ensure_full_processor(model_dir: str | Path) -> bool:
+    """Save the full Qwen2.5-VL processor into an r2dist export if it lacks one.
+
+    vLLM loads ``Qwen2_5_VLProcessor`` (tokenizer + image + video processors);
+    r2dist saves only the first two, since the video processor needs torchvision,
+    which CPU machines lack. GPU nodes have it. Returns True when files were written.
+    """
+    from transformers import AutoTokenizer
+    from transformers.models.qwen2_5_vl import Qwen2_5_VLProcessor
+    from transformers.models.qwen2_vl import Qwen2VLImageProcessor, Qwen2VLVideoProcessor
+
+    path = str(model_dir)
+    try:
+        Qwen2_5_VLProcessor.from_pretrained(path)
+        return False
+    except Exception as exc:  # any failure to load means: write it
+        log.info("completing the processor files in %s for vLLM (%s)", path, exc)
+    tokenizer = AutoTokenizer.from_pretrained(path)
+    processor = Qwen2_5_VLProcessor(
+        image_processor=Qwen2VLImageProcessor.from_pretrained(path),
+        tokenizer=tokenizer,
+        video_processor=Qwen2VLVideoProcessor(),
+        chat_template=tokenizer.chat_template,
+    )
+    processor.save_pretrained(path)
+    return True
+
+
+class VLLMRolloutEngine:
+    """One vLLM engine (``tensor_parallel_size`` GPUs) with r2dist's weight-sync extension."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        model_path: str | Path,
+        processor: VisionTextProcessor,
+        enforce_eager: bool = False,
+    ):
+        vllm = import_vllm()
+        r = cfg.rollout
+        if Path(model_path).is_dir():
+            ensure_full_processor(model_path)
+        # IPC handles (colocated syncs) are pickled between our own processes.
+        os.environ.setdefault("VLLM_ALLOW_INSECURE_SERIALIZATION", "1")
+        self.llm = vllm.LLM(
+            model=str(model_path),
+            dtype=cfg.model.dtype,
+            seed=cfg.seed,
+            tensor_parallel_size=r.tensor_parallel_size,
+            gpu_memory_utilization=r.gpu_memory_utilization,
+            enable_sleep_mode=r.sleep_when_idle,
+            enable_prefix_caching=True,
+            max_model_len=max_model_len(model_path, r.max_new_tokens),
+            limit_mm_per_prompt={"image": 1, "video": 0},
+            worker_extension_cls=EXTENSION,
+            enforce_eager=enforce_eager,
+        )
+        self._sampling_params = vllm.SamplingParams
+        self.processor = processor
+        self.sleep_when_idle = r.sleep_when_idle
+        self.bucket_bytes = cfg.ray.sync_bucket_mb << 20
+        self.tensor_parallel_size = r.tensor_parallel_size
+        self.weight_version = 0
+        self._asleep: set[str] = set()
+
+    # ----------------------------------------------------------------- generation
+
+    def generate(
+        self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
+    ) -> list[list[SampledGeneration]]:
+        """``n`` samples per prompt, prompt-major, with the sampler's token log-probs."""
+        self.wake_up()
+        requests = [vllm_prompt(p, self.processor) for p in prompts]
+        sampling = [
+            self._sampling_params(
+                **sampling_kwargs(params, n, prompt_seed(params.seed, i, n), self.processor)
+            )
+            for i in range(len(prompts))
+        ]
+        outputs = self.llm.generate(requests, sampling, use_tqdm=False)
+        _check_prompt_lengths(outputs, prompts)
+        result = [to_generations(o.outputs, self.processor) for o in outputs]
+        if self.sleep_when_idle:
+            self.sleep()
+        return result
+
+    def score(
+        self, prompts: Sequence[EncodedPrompt], responses: Sequence[Sequence[int]]
+    ) -> list[list[float]]:
+        """Teacher-forced log p of each response token under the engine's weights."""
+        self.wake_up()
+        requests = [vllm_prompt(p, self.processor, r) for p, r in zip(prompts, responses, strict=True)]
+        params = self._sampling_params(max_tokens=1, temperature=0.0, prompt_logprobs=0)
+        outputs = self.llm.generate(requests, params, use_tqdm=False)
+        return [response_logprobs(o.prompt_logprobs, r) for o, r in zip(outputs, responses, strict=True)]
+
+    # ----------------------------------------------------------------- sleep mode
+
+    def sleep(self) -> None:
+        """Level 1: weights to CPU memory, KV cache dropped (colocated learner phase)."""
+        if self.sleep_when_idle and not self._asleep:
+            self.llm.sleep(level=1)
+            self._asleep = {"weights", "kv_cache"}
+
+    def wake_up(self, tags: Sequence[str] | None = None) -> None:
+        wanted = set(tags) if tags is not None else set(self._asleep)
+        todo = sorted(wanted & self._asleep)
+        if todo:
+            self.llm.wake_up(tags=todo)
+            self._asleep -= set(todo)
+
+    # ----------------------------------------------------------------- weight sync
+
+    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int | None = None) -> None:
+        """In-node sync by CUDA IPC, bucket by bucket (the colocated and local path).
+
+        CPU tensors are staged on this process's current GPU one bucket at a time.
+        """
+        if self.tensor_parallel_size != 1:
+            raise NotImplementedError(
+                "a CUDA IPC sync needs rollout.tensor_parallel_size=1; use the NCCL path"
+            )
+        version = self.weight_version + 1 if version is None else version
+        check_version(version, self.weight_version)
+        self.wake_up(["weights"])
+        device = torch.device("cuda", torch.cuda.current_device())
+        meta = ((name, t.shape, t.dtype) for name, t in weights.items())
+        for spec in plan_buckets(meta, self.bucket_bytes):
+            flat = pack(spec, [weights[name] for name in spec.names], device)
+            self.llm.collective_rpc(
+                "load_ipc_bucket", args=(spec.as_plain(), ipc_handle(flat), version)
+            )
+            del flat
+        self.llm.collective_rpc("commit_weights", args=(version,))
+        self._weights_changed(version)
+
+    def init_weight_group(
+        self, master_addr: str, master_port: int, rank_offset: int, world_size: int
+    ) -> list[int]:
+        """Join the learner's NCCL group; blocks until the learner (rank 0) joins too."""
+        return self.llm.collective_rpc(
+            "init_weight_group", args=(master_addr, master_port, rank_offset, world_size)
+        )
+
+    def receive_weights(self, plan: Sequence[BucketSpec], version: int) -> int:
+        """Receive one NCCL sync while the learner runs ``broadcast_weights``; returns bytes."""
+        self.wake_up(["weights"])
+        plain = [spec.as_plain() for spec in plan]
+        got = self.llm.collective_rpc("receive_weights", args=(plain, version))
+        self._weights_changed(version)
+        return int(got[0])
+
+    def _weights_changed(self, version: int) -> None:
+        # Cached KV blocks were computed by the old weights.
+        self.llm.reset_prefix_cache()
+        self.weight_version = version
+
+
+def _check_prompt_lengths(outputs: Sequence[Any], prompts: Sequence[EncodedPrompt]) -> None:
+    """vLLM must expand the image to as many tokens as the learner's processor did."""
+    for out, prompt in zip(outputs, prompts, strict=True):
+        got = len(out.prompt_token_ids or ())
+        if got != len(prompt.input_ids):
+            raise RuntimeError(
+                f"vLLM read a {got}-token prompt where the learner's processor made "
+                f"{len(prompt.input_ids)} tokens: the image processors disagree on the image size"
+            )

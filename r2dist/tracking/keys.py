@@ -1,0 +1,79 @@
+"""Metric names, in one place so the trainer, the charts and the tests agree.
+
+Families follow verl's (``actor/*``, ``timing_s/*``, ``perf/*``); the reward
+terms are those of SPEC §4.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Mapping
+from typing import Any
+
+# GRPO policy update.
+ACTOR_PG_LOSS = "actor/pg_loss"
+ACTOR_KL = "actor/kl"
+ACTOR_CLIPFRAC = "actor/clipfrac"
+ACTOR_ENTROPY = "actor/entropy"
+ACTOR_GRAD_NORM = "actor/grad_norm"
+ACTOR_LR = "actor/lr"
+ACTOR_SKIPPED_NONFINITE = "actor/skipped_nonfinite"  # steps skipped for a non-finite loss, so far
+
+# SFT (ours: the issue names no family for stage 1).
+SFT_LOSS = "sft/loss"
+SFT_GRAD_NORM = "sft/grad_norm"
+SFT_LR = "sft/lr"
+
+# Rewards of the sampled responses.
+REWARD_TERMS = ("total", "format", "r_acc", "r_pos", "r_ste", "r_vel", "r_tem")
+REWARD_GROUP_STD = "reward/group_std/mean"  # mean over groups of the std of r within a group
+REWARD_FRAC_ZERO_STD = "reward/frac_zero_std"  # groups whose rewards are all equal (no signal)
+
+RESPONSE_LENGTH_MEAN = "response_length/mean"
+RESPONSE_LENGTH_MAX = "response_length/max"
+RESPONSE_LENGTH_CLIP_RATIO = "response_length/clip_ratio"  # responses cut at max_new_tokens
+
+# Wall time of each phase of one GRPO step (the controller's named calls).
+TIMING_PHASES = ("rollout", "reward", "ref", "update", "sync", "step")
+
+PERF_TOKENS_PER_S = "perf/tokens_per_s"
+
+# Media.
+SAMPLES_TABLE = "samples/responses"
+BEV_PLOTS = "eval/bev"
+
+
+def reward_mean(term: str) -> str:
+    """``reward/<term>/mean`` for a term of ``REWARD_TERMS``."""
+    if term not in REWARD_TERMS:
+        raise KeyError(f"unknown reward term '{term}'; known: {', '.join(REWARD_TERMS)}")
+    return f"reward/{term}/mean"
+
+
+def timing(phase: str) -> str:
+    """``timing_s/<phase>`` for a phase of ``TIMING_PHASES``."""
+    if phase not in TIMING_PHASES:
+        raise KeyError(f"unknown timing phase '{phase}'; known: {', '.join(TIMING_PHASES)}")
+    return f"timing_s/{phase}"
+
+
+def eval_key(protocol: str, name: str, prefix: str = "eval") -> str:
+    """``eval/<protocol>/<name>``, e.g. ``eval/stp3/l2_avg``."""
+    return f"{prefix}/{protocol}/{name}"
+
+
+def flatten_eval(metrics: Mapping[str, Any], prefix: str = "eval") -> dict[str, float]:
+    """An evaluation metrics dict as flat ``prefix/a/b`` scalars.
+
+    Nested mappings become path segments; None (a figure that could not be
+    computed, e.g. no valid answers) and non-numeric values (names, lists) are
+    skipped, since a chart can only draw numbers.
+    """
+    flat: dict[str, float] = {}
+    for key, value in metrics.items():
+        name = f"{prefix}/{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_eval(value, name))
+        elif isinstance(value, numbers.Real):
+            flat[name] = float(value)
+    return flat

@@ -1,0 +1,109 @@
+"""Stage 2: the GRPO controller. ``grpo_step`` reads like SPEC §3."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from r2dist.algo import group_advantages, group_stats
+from r2dist.rollout.base import SamplingParams
+from r2dist.tracking import keys
+from r2dist.tracking.progress import stage_progress
+from r2dist.train.checkpoint import TrainerState
+from r2dist.train.context import RunContext
+from r2dist.train.data_order import step_ids, step_seed
+from r2dist.train.evaluation_phase import evaluate_policy
+from r2dist.train.sft import save_checkpoint
+from r2dist.train.timing import PhaseTimer
+from r2dist.workers.learner import GRPOBatch
+
+
+def grpo_step(ctx: RunContext, workers, step: int) -> tuple[dict[str, float], list]:
+    """One GRPO iteration; returns its metrics and the scored responses."""
+    cfg, rollout, reward, learner = ctx.cfg, *workers
+    G = cfg.rollout.group_size
+    timer = PhaseTimer()
+    with timer("step"):
+        ids = step_ids([s.id for s in ctx.train.samples], cfg.grpo.prompts_per_step, cfg.seed, "grpo", step)
+        with timer("rollout"):
+            groups = rollout.generate("train", ids, G, sampling_params(cfg, step))
+        responses = [g for group in groups for g in group]
+        row_ids = [i for i in ids for _ in range(G)]
+        with timer("reward"):
+            scores = reward.score("train", row_ids, [r.text for r in responses])
+        rewards = torch.as_tensor(scores.reward, dtype=torch.float32)
+        advantages = group_advantages(rewards, G, cfg.algorithm.advantage_std)
+        batch = GRPOBatch("train", row_ids, [r.token_ids for r in responses])
+        with timer("ref"):
+            old_logp = learner.logprobs(batch)
+            ref_logp = learner.logprobs(batch, reference=True)
+        with timer("update"):
+            stats = learner.grpo_update(batch, old_logp, ref_logp, advantages)
+        with timer("sync"):
+            rollout.load_weights(learner.weights(), version=step + 1)
+    metrics = step_metrics(cfg, stats, scores, rewards, responses, timer, learner.skipped_steps)
+    return metrics, list(zip(row_ids, responses, scores.rows(), strict=True))
+
+
+def sampling_params(cfg, step: int) -> SamplingParams:
+    r = cfg.rollout
+    return SamplingParams(r.temperature, r.top_p, r.max_new_tokens, False, step_seed(cfg.seed, "grpo", step))
+
+
+def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict[str, float]:
+    lengths = np.array([len(r.token_ids) for r in responses])
+    means = scores.means()
+    out = {
+        keys.ACTOR_PG_LOSS: stats.get("pg_loss", float("nan")),
+        keys.ACTOR_KL: stats.get("kl", 0.0),
+        keys.ACTOR_CLIPFRAC: stats.get("clipfrac", 0.0),
+        keys.ACTOR_ENTROPY: stats.get("entropy", float("nan")),
+        keys.ACTOR_GRAD_NORM: stats.get("grad_norm", float("nan")),
+        keys.ACTOR_LR: stats["lr"],
+        keys.ACTOR_SKIPPED_NONFINITE: skipped,
+        **{keys.reward_mean(t): means[t] for t in keys.REWARD_TERMS},
+        "reward/valid_rate": means["valid_rate"],
+        **group_stats(rewards, cfg.rollout.group_size),
+        keys.RESPONSE_LENGTH_MEAN: float(lengths.mean()),
+        keys.RESPONSE_LENGTH_MAX: float(lengths.max()),
+        keys.RESPONSE_LENGTH_CLIP_RATIO: float(np.mean([not r.finished for r in responses])),
+        **timer.as_metrics(),
+    }
+    out[keys.PERF_TOKENS_PER_S] = float(lengths.sum()) / timer.seconds["step"]
+    return out
+
+
+def run_grpo(
+    ctx: RunContext, policy_path: Path | str, ref_path: Path | str, resume_from: Path | None, start_step: int
+) -> Path:
+    """Train ``cfg.grpo.steps`` steps; the rollout worker is re-synced after each update."""
+    cfg = ctx.cfg
+    start = resume_from or policy_path
+    learner = ctx.runtime.learner("grpo", start, ref_path)
+    if resume_from is not None:
+        learner.load_state(resume_from)
+    workers = (ctx.runtime.rollout(start), ctx.runtime.reward(), learner)
+    with stage_progress("grpo", cfg.grpo.steps, start_step, cfg.logging.progress) as bar:
+        for step in range(start_step, cfg.grpo.steps):
+            metrics, scored = grpo_step(ctx, workers, step)
+            global_step = ctx.global_step("grpo", step + 1)
+            if (step + 1) % cfg.logging.log_every == 0:
+                ctx.tracker.log(metrics, global_step)
+            if cfg.grpo.log_samples_every and (step + 1) % cfg.grpo.log_samples_every == 0:
+                log_samples_table(ctx, scored, global_step)
+            bar.update(1, reward=metrics[keys.reward_mean("total")], loss=metrics[keys.ACTOR_PG_LOSS])
+            if cfg.eval.every_n_steps and (step + 1) % cfg.eval.every_n_steps == 0 and step + 1 < cfg.grpo.steps:
+                evaluate_policy(ctx, workers[0], "grpo", global_step, write=False)
+            if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.grpo.steps:
+                save_checkpoint(ctx, learner, TrainerState("grpo", step + 1, global_step))
+    out = ctx.model_dir("grpo")
+    learner.export(out)
+    return out
+
+
+def log_samples_table(ctx: RunContext, scored: list, step: int, limit: int = 16) -> None:
+    columns = ["id", "response", "reward", "format", "r_pos", "r_ste", "r_vel", "r_tem"]
+    rows = [[sid, g.text, *(row[c] for c in columns[2:])] for sid, g, row in scored[:limit]]
+    ctx.tracker.log_table(keys.SAMPLES_TABLE, columns, rows, step)

@@ -1,0 +1,64 @@
+"""Before training: the datasets on disk and the initial model directory."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+from r2dist.config import Config
+from r2dist.data.io import load_dataset
+from r2dist.data.prompts import build_prompt_text, sft_response
+
+# Bump when the synthetic generator's output changes, so caches are rebuilt.
+SYNTHETIC_CACHE_VERSION = 1
+EVAL_SEED_OFFSET = 1_000_003  # the eval split is drawn from an independent stream
+
+
+def prepare_data(cfg: Config) -> dict[str, Path]:
+    """``{"train": dir, "eval": dir}``, generating synthetic sets once into the cache."""
+    d = cfg.data
+    if d.source == "disk":
+        if not d.train_path or not d.eval_path:
+            raise ValueError("data.source=disk needs data.train_path and data.eval_path")
+        return {"train": Path(d.train_path), "eval": Path(d.eval_path)}
+    cache = Path(os.path.expanduser(d.cache_dir))
+    return {
+        "train": synthetic_split(cache, d.synthetic_train, d.synthetic_seed, d.image_size),
+        "eval": synthetic_split(cache, d.synthetic_eval, d.synthetic_seed + EVAL_SEED_OFFSET, d.image_size),
+    }
+
+
+def synthetic_split(cache: Path, n: int, seed: int, image_size: int) -> Path:
+    """Generate into a temporary directory, then rename: a killed run leaves no half cache."""
+    from r2dist.data.synthetic.generate import generate_dataset
+
+    key = json.dumps({"v": SYNTHETIC_CACHE_VERSION, "n": n, "seed": seed, "size": image_size})
+    out = cache / f"synthetic-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
+    if (out / "samples.jsonl").exists():
+        return out
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    generate_dataset(tmp, n, seed, image_size=image_size)
+    tmp.rename(out)
+    return out
+
+
+def prepare_model(cfg: Config, splits: dict[str, Path], output_dir: Path) -> Path | str:
+    """The model to start from: an HF id or path, or the tiny model built once per run."""
+    if cfg.model.name_or_path != "tiny":
+        return cfg.model.name_or_path
+    from r2dist.models.loading import build_tiny
+
+    out = output_dir / "models" / "init"
+    if (out / "config.json").exists():
+        return out
+    d = cfg.data
+    train = load_dataset(splits["train"])
+    corpus = []
+    for sample in train.samples:
+        corpus.append(build_prompt_text(sample, d.prompt_style, d.decimals, d.scene_hints))
+        corpus.append(sft_response(sample, d.cot_style, d.decimals))
+    return build_tiny(cfg.model, corpus, out, cfg.seed)

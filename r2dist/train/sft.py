@@ -1,0 +1,51 @@
+"""Stage 1: supervised fine-tuning on the four-step CoT responses."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from r2dist.tracking import keys
+from r2dist.tracking.progress import stage_progress
+from r2dist.train.checkpoint import TrainerState, checkpoint_dir, mark_complete, prune
+from r2dist.train.context import RunContext
+from r2dist.train.data_order import step_ids
+
+
+def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, start_step: int) -> Path:
+    """Train ``cfg.sft.steps`` steps from ``policy_path`` (or a checkpoint); export the model."""
+    cfg = ctx.cfg
+    learner = ctx.runtime.learner("sft", resume_from or policy_path)
+    if resume_from is not None:
+        learner.load_state(resume_from)
+    ids = [s.id for s in ctx.train.samples]
+    with stage_progress("sft", cfg.sft.steps, start_step, cfg.logging.progress) as bar:
+        for step in range(start_step, cfg.sft.steps):
+            started = time.perf_counter()
+            stats = learner.sft_step("train", step_ids(ids, cfg.sft.batch_size, cfg.seed, "sft", step))
+            elapsed = time.perf_counter() - started
+            metrics = {
+                keys.SFT_LOSS: stats.get("loss", float("nan")),
+                keys.SFT_GRAD_NORM: stats.get("grad_norm", float("nan")),
+                keys.SFT_LR: stats["lr"],
+                keys.ACTOR_SKIPPED_NONFINITE: learner.skipped_steps,
+                "timing_s/step": elapsed,
+                keys.PERF_TOKENS_PER_S: stats.get("tokens", 0.0) / elapsed,
+            }
+            global_step = ctx.global_step("sft", step + 1)
+            if (step + 1) % cfg.logging.log_every == 0:
+                ctx.tracker.log(metrics, global_step)
+            bar.update(1, loss=metrics[keys.SFT_LOSS], lr=stats["lr"])
+            if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.sft.steps:
+                save_checkpoint(ctx, learner, TrainerState("sft", step + 1, global_step))
+    out = ctx.model_dir("sft")
+    learner.export(out)
+    return out
+
+
+def save_checkpoint(ctx: RunContext, learner, state: TrainerState) -> Path:
+    path = checkpoint_dir(ctx.output_dir, state.global_step)
+    learner.save(path)
+    mark_complete(path, state)
+    prune(ctx.output_dir, ctx.cfg.checkpoint.keep_last)
+    return path

@@ -1,0 +1,263 @@
+"""The learner worker: the policy (trained), the reference (frozen), the losses.
+
+One implementation for both runtimes: locally it is one object, under Ray each
+rank of the learner group holds one. Gradient accumulation is exact: every
+micro-batch loss is normalised by the whole batch's counts.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from r2dist.algo import (
+    entropy_from_logits,
+    grpo_loss,
+    sft_loss,
+    token_logprobs,
+)
+from r2dist.config import Config
+from r2dist.models.batching import SequenceBatch, sequence_batch
+from r2dist.models.loading import load_model, load_processor
+from r2dist.workers.distributed import (
+    all_finite,
+    micro_slices,
+    rows_or_dummy,
+    saved_stage_step,
+    sharded_reference,
+    state_loadable,
+    sum_over_ranks,
+    zero3_model_context,
+)
+from r2dist.workers.sample_store import SampleStore
+from r2dist.workers.train_engine import (
+    DeepSpeedTrainEngine,
+    OptimSpec,
+    TorchTrainEngine,
+    TrainEngine,
+    deepspeed_config,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class GRPOBatch:
+    """N = prompts x G responses, prompt-major. ``response_ids[i]`` answers sample ``ids[i]``."""
+
+    split: str
+    ids: list[str]
+    response_ids: list[list[int]]
+
+
+def build_train_engine(cfg: Config, model, spec: OptimSpec) -> TrainEngine:
+    if cfg.learner.backend == "deepspeed":
+        return DeepSpeedTrainEngine(
+            model, spec, cfg.learner.zero_stage, cfg.model.dtype == "bfloat16", cfg.learner.offload_optimizer
+        )
+    return TorchTrainEngine(model, spec)
+
+
+def stage_optim_spec(cfg: Config, stage: str) -> OptimSpec:
+    if stage == "sft":
+        s = cfg.sft
+        micro = math.ceil(s.batch_size / s.micro_batch_size)
+        return OptimSpec(s.lr, s.weight_decay, s.max_grad_norm, s.schedule, s.warmup_steps, s.min_lr_ratio, s.steps, micro)
+    g = cfg.grpo
+    rows = g.prompts_per_step * cfg.rollout.group_size
+    micro = math.ceil(rows / g.micro_batch_size)
+    total = g.steps * cfg.algorithm.num_iterations
+    return OptimSpec(g.lr, g.weight_decay, g.max_grad_norm, g.schedule, g.warmup_steps, g.min_lr_ratio, total, micro)
+
+
+class Learner:
+    """Trains ``policy_path`` for one stage; ``ref_path`` is the frozen KL reference.
+
+    As rank ``rank`` of ``world_size`` (the Ray learner group) it trains on its share
+    of each batch's rows, with the whole batch's normalisers (``workers.distributed``).
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        stage: str,
+        policy_path: str | Path,
+        splits: Mapping[str, str | Path],
+        ref_path: str | Path | None = None,
+        rank: int = 0,
+        world_size: int = 1,
+    ):
+        self.cfg = cfg
+        self.stage = stage
+        self.rank, self.world_size = rank, world_size
+        processor = load_processor(policy_path, cfg.model)
+        self.store = SampleStore(splits, cfg.data, processor)
+        self.pad_id = processor.pad_token_id
+        self.spec = stage_optim_spec(cfg, stage)
+        lc, bf16 = cfg.learner, cfg.model.dtype == "bfloat16"
+        ds_config = deepspeed_config(self.spec, lc.zero_stage, bf16, lc.offload_optimizer)
+        # Must stay alive while models load and train: ZeRO-3 over several ranks only.
+        self._zero3 = zero3_model_context(ds_config, cfg.learner.backend, world_size)
+        self.engine = build_train_engine(cfg, load_model(policy_path, cfg.model), self.spec)
+        self.reference = None
+        if ref_path is not None and cfg.algorithm.kl_coef > 0:
+            self.reference = load_model(ref_path, cfg.model).eval().requires_grad_(False)
+            if self._zero3 is not None:
+                self.reference = sharded_reference(self.reference, ds_config)
+        self.skipped_steps = 0
+
+    # ----------------------------------------------------------------- SFT
+
+    def sft_step(self, split: str, ids: Sequence[str]) -> dict[str, float]:
+        """One optimizer step of response-only cross-entropy over ``ids`` (this rank's rows)."""
+        samples = self.store.samples(split, ids)
+        tok = self.store.processor
+        responses = [tok.encode_response(self.store.sft_target(s)) for s in samples]
+        total_tokens = sum(len(r) for r in responses)  # the whole batch's sft_num_tokens
+        loss_sum = 0.0
+        micro_size = self.cfg.sft.micro_batch_size
+        for rows in micro_slices(len(ids), micro_size, self.rank, self.world_size):
+            rows, keep = rows_or_dummy(rows)
+            prompts = self.store.encode(split, ids[rows])
+            micro = sequence_batch(prompts, responses[rows], self.pad_id)
+            logits = self.engine(**micro.model_kwargs()).logits
+            loss = sft_loss(logits, _labels(micro), global_num_tokens=total_tokens) * keep
+            if not all_finite(loss, self.world_size):
+                return self._skip("sft", loss)
+            # DeepSpeed averages gradients over ranks; each rank's loss is a share of the sum.
+            self.engine.backward(loss * self.world_size)
+            loss_sum += float(loss.detach())
+        lr = self.engine.current_lr()
+        norm = self.engine.step()
+        loss_sum = sum_over_ranks({"loss": loss_sum}, self.world_size)["loss"]
+        return {"loss": loss_sum, "grad_norm": norm, "lr": lr, "tokens": float(total_tokens)}
+
+    # ----------------------------------------------------------------- GRPO
+
+    @torch.no_grad()
+    def logprobs(self, batch: GRPOBatch, reference: bool = False) -> list[torch.Tensor]:
+        """Per response of this rank's rows, log p of each of its tokens under the policy
+        (or the reference)."""
+        model = self.reference if reference else self.engine
+        if model is None:
+            return []
+        out: list[torch.Tensor] = []
+        micro_size = self.cfg.grpo.micro_batch_size
+        for rows in micro_slices(len(batch.ids), micro_size, self.rank, self.world_size):
+            rows, keep = rows_or_dummy(rows)
+            prompts = self.store.encode(batch.split, batch.ids[rows])
+            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id)
+            logp = _target_logprobs(model(**micro.model_kwargs()).logits, micro)
+            if keep:
+                out.extend(logp[i][micro.target_mask[i]].clone() for i in range(micro.num_rows))
+        return out
+
+    def grpo_update(
+        self,
+        batch: GRPOBatch,
+        old_logp: Sequence[torch.Tensor],
+        ref_logp: Sequence[torch.Tensor],
+        advantages: torch.Tensor,
+    ) -> dict[str, float]:
+        """``num_iterations`` optimizer steps on one rollout batch; stats of the last.
+
+        ``old_logp`` and ``ref_logp`` hold every row of the batch; this rank trains on its own.
+        """
+        n = len(batch.ids)
+        num_tokens = sum(len(r) for r in batch.response_ids)
+        stats: dict[str, float] = {}
+        micro_size = self.cfg.grpo.micro_batch_size
+        for _ in range(self.cfg.algorithm.num_iterations):
+            sums: dict[str, float] = {}
+            for rows in micro_slices(n, micro_size, self.rank, self.world_size):
+                rows, keep = rows_or_dummy(rows)
+                prompts = self.store.encode(batch.split, batch.ids[rows])
+                micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id)
+                mask = micro.target_mask
+                logits = self.engine(**micro.model_kwargs()).logits
+                logp = _target_logprobs(logits, micro)
+                old = _scatter(old_logp[rows], mask)
+                ref = _scatter(ref_logp[rows], mask) if ref_logp else None
+                loss, parts = grpo_loss(
+                    logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
+                    norm_length=self._norm_length(), global_num_seqs=n, global_num_tokens=num_tokens,
+                )
+                loss = loss * keep
+                if not all_finite(loss, self.world_size):
+                    return self._skip("grpo", loss)
+                self.engine.backward(loss * self.world_size)
+                weight = keep * int(mask.sum()) / max(num_tokens, 1)
+                with torch.no_grad():
+                    entropy = entropy_from_logits(logits[:, :-1][mask]).mean()
+                parts = {**parts, "entropy": entropy}
+                for key, value in parts.items():
+                    sums[key] = sums.get(key, 0.0) + float(value) * weight
+                sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+            sums = sum_over_ranks(sums, self.world_size)
+            lr = self.engine.current_lr()
+            stats = {**sums, "grad_norm": self.engine.step(), "lr": lr}
+        return stats
+
+    def _norm_length(self) -> int:
+        return self.cfg.algorithm.norm_length or self.cfg.rollout.max_new_tokens
+
+    def _skip(self, stage: str, loss: torch.Tensor) -> dict[str, float]:
+        log.warning("%s: non-finite loss (%s); skipping this optimizer step", stage, float(loss))
+        self.skipped_steps += 1
+        self.engine.skip_step()
+        return {"skipped": 1.0, "lr": self.engine.current_lr()}
+
+    # ----------------------------------------------------------------- weights and state
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        """Consolidated weights, for the rollout workers and for export."""
+        return self.engine.full_state_dict()
+
+    def export(self, path: Path) -> None:
+        """The HF model + processor, reloadable with ``from_pretrained``; rank 0 writes."""
+        weights = self.weights()  # collective under ZeRO-3: every rank gathers
+        if self.rank != 0:
+            return
+        path.mkdir(parents=True, exist_ok=True)
+        self.engine.model.save_pretrained(str(path), state_dict=weights)
+        self.store.processor.save_pretrained(path)
+
+    def save(self, path: Path) -> None:
+        """A checkpoint: the exported model plus the optimizer and scheduler state."""
+        self.export(path)
+        self.engine.save_state(path)
+
+    def load_state(self, path: Path) -> None:
+        """The optimizer and schedule of checkpoint ``path`` (this learner was built from its
+        weights). Saved by another backend or rank count: the optimizer starts afresh and
+        only the lr schedule is moved on to the checkpoint's step."""
+        if state_loadable(path, self.cfg.learner.backend, self.world_size):
+            self.engine.load_state(path)
+            return
+        per_step = self.cfg.algorithm.num_iterations if self.stage == "grpo" else 1
+        for _ in range(saved_stage_step(path) * per_step):
+            self.engine.scheduler.step()
+
+
+def _labels(batch: SequenceBatch) -> torch.Tensor:
+    """[N, L] labels with -100 everywhere but response tokens (sft_loss shifts them)."""
+    labels = torch.full_like(batch.input_ids, -100)
+    labels[:, 1:][batch.target_mask] = batch.input_ids[:, 1:][batch.target_mask]
+    return labels
+
+
+def _target_logprobs(logits: torch.Tensor, batch: SequenceBatch) -> torch.Tensor:
+    """[N, L-1]: log p(input_ids[:, t+1]) from logits[:, t]."""
+    return token_logprobs(logits[:, :-1], batch.input_ids[:, 1:])
+
+
+def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:
+    """Place per-response token values back into the [N, L-1] target layout."""
+    out = torch.zeros(mask.shape, dtype=torch.float32)
+    out[mask] = torch.cat(list(values)).float()
+    return out

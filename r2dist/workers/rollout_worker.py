@@ -1,0 +1,48 @@
+"""The rollout worker: G responses per prompt from the current policy weights."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import torch
+
+from r2dist.config import Config
+from r2dist.models.loading import load_model, load_processor
+from r2dist.rollout.base import Generation, RolloutEngine, SamplingParams
+from r2dist.workers.sample_store import SampleStore
+
+
+def build_engine(cfg: Config, model_path: str | Path, store: SampleStore) -> RolloutEngine:
+    if cfg.rollout.engine == "vllm":
+        # The only import of vLLM: a CPU install never reaches it.
+        from r2dist.rollout.vllm_engine import VLLMRolloutEngine
+
+        return VLLMRolloutEngine(cfg, model_path, store.processor)
+    from r2dist.rollout.hf_engine import HFRolloutEngine
+
+    return HFRolloutEngine(load_model(model_path, cfg.model), store.processor)
+
+
+class RolloutWorker:
+    """Holds a generation engine and the datasets; receives ids, returns tokens and texts.
+
+    ``weight_version`` counts syncs from the learner, so a controller can check
+    that a batch was sampled from the weights it expects.
+    """
+
+    def __init__(self, cfg: Config, model_path: str | Path, splits: Mapping[str, str | Path]):
+        processor = load_processor(model_path, cfg.model)
+        self.store = SampleStore(splits, cfg.data, processor)
+        self.engine = build_engine(cfg, model_path, self.store)
+        self.weight_version = 0
+
+    def generate(
+        self, split: str, ids: Sequence[str], n: int, params: SamplingParams
+    ) -> list[list[Generation]]:
+        return self.engine.generate(self.store.encode(split, ids), n, params)
+
+    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
+        self.engine.load_weights(weights)
+        self.weight_version = version
+        return version

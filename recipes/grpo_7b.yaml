@@ -1,0 +1,81 @@
+# Stage 2 of the paper (SPEC §3): GRPO with the physics-grounded reward, the
+# paper's hyperparameters (and those of the authors' released run script),
+# 8 GPUs under Ray: vLLM rollout, DeepSpeed ZeRO-3 learner.
+#   python -m r2dist.launch recipe=grpo_7b model.name_or_path=outputs/sft_7b/checkpoints/step_375
+output_dir: outputs/grpo_7b
+runtime: ray
+stages: [grpo]
+model:
+  # The paper starts GRPO from the stage-1 SFT model (also the frozen KL
+  # reference): in practice pass the sft_7b output path, as above. The base
+  # model id here is what the "RL without SFT" ablation uses.
+  name_or_path: Qwen/Qwen2.5-VL-7B-Instruct
+  dtype: bfloat16
+  max_pixels: 401408
+  gradient_checkpointing: true  # ours: memory
+data:
+  source: disk
+  train_path: data/nuscenes_r2_6k/train
+  eval_path: data/nuscenes/val
+  prompt_style: paper
+  decimals: 2
+rollout:
+  engine: vllm
+  num_workers: 8  # ours: one engine per GPU, colocated with a learner rank
+  tensor_parallel_size: 1
+  gpu_memory_utilization: 0.4  # ours: beside the learner's resident ~34 GiB (docs/gpu.md)
+  group_size: 6  # G
+  temperature: 1.0
+  top_p: 0.95
+  max_new_tokens: 4096
+  sleep_when_idle: true  # ours: free vLLM memory while the learner trains
+reward:
+  transform: inv  # r_acc = 1 / (1 + P), see SPEC §4
+algorithm:
+  advantage_std: sample
+  kl_estimator: k3
+  kl_coef: 0.04  # beta
+  kl_clamp: 10.0
+  clip_eps_low: 0.2
+  clip_eps_high: 0.2
+  loss_agg: seq-mean-token-mean
+  num_iterations: 1
+grpo:
+  steps: 750
+  prompts_per_step: 8  # 1 prompt per GPU, accumulated total batch 8
+  micro_batch_size: 2  # ours: 4k-token responses over a 152k vocabulary
+  lr: 5.0e-7
+  schedule: cosine
+  weight_decay: 0.01
+  max_grad_norm: 5.0
+learner:
+  backend: deepspeed
+  zero_stage: 3
+  num_ranks: 8
+ray:
+  colocate: true  # ours: rollout and learner share the 8 GPUs
+  num_gpus_per_learner: 0.5
+  num_gpus_per_rollout: 0.5
+eval:
+  max_new_tokens: 4096  # evaluation decodes greedily
+checkpoint:
+  every_n_steps: 50
+  keep_last: 2
+
+# Ablations of the paper (SPEC §3), as override lines (add an output_dir each):
+# without each reward term:
+#   python -m r2dist.launch recipe=grpo_7b reward.use_pos=false output_dir=outputs/grpo_7b_no_pos
+#   python -m r2dist.launch recipe=grpo_7b reward.use_ste=false output_dir=outputs/grpo_7b_no_ste
+#   python -m r2dist.launch recipe=grpo_7b reward.use_vel=false output_dir=outputs/grpo_7b_no_vel
+#   python -m r2dist.launch recipe=grpo_7b reward.use_tem=false output_dir=outputs/grpo_7b_no_tem
+# lambda = (0.4, 0.3, 0.2, 0.1) for (pos, ste, vel, tem):
+#   python -m r2dist.launch recipe=grpo_7b reward.lambda_pos=0.4 reward.lambda_ste=0.3 reward.lambda_vel=0.2 reward.lambda_tem=0.1 output_dir=outputs/grpo_7b_lambda
+# beta (KL coefficient) in {0.02, 0.04, 0.06}:
+#   python -m r2dist.launch recipe=grpo_7b algorithm.kl_coef=0.02 output_dir=outputs/grpo_7b_kl002
+#   python -m r2dist.launch recipe=grpo_7b algorithm.kl_coef=0.06 output_dir=outputs/grpo_7b_kl006
+# G in {2, 4, 6, 8}:
+#   python -m r2dist.launch recipe=grpo_7b rollout.group_size=2 output_dir=outputs/grpo_7b_g2
+#   python -m r2dist.launch recipe=grpo_7b rollout.group_size=4 output_dir=outputs/grpo_7b_g4
+#   python -m r2dist.launch recipe=grpo_7b rollout.group_size=8 output_dir=outputs/grpo_7b_g8
+# RL without SFT (GRPO from the base model):
+#   python -m r2dist.launch recipe=grpo_7b model.name_or_path=Qwen/Qwen2.5-VL-7B-Instruct output_dir=outputs/grpo_7b_no_sft

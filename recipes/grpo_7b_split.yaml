@@ -1,0 +1,19 @@
+# grpo_7b with learner and rollout on separate GPUs of one 8-GPU node:
+# 4 DeepSpeed ZeRO-3 learner ranks + 4 vLLM engines (1 GPU each), weights
+# broadcast over NCCL after each update (docs/gpu.md has the memory budget).
+#   python -m r2dist.launch recipe=grpo_7b_split model.name_or_path=outputs/sft_7b/checkpoints/step_375
+extends: grpo_7b
+output_dir: outputs/grpo_7b_split
+rollout:
+  num_workers: 4
+  tensor_parallel_size: 1
+  gpu_memory_utilization: 0.85
+  sleep_when_idle: false  # its GPUs are its own
+grpo:
+  micro_batch_size: 1  # 4-way ZeRO-3 shards leave room for one 5.6k-token response's logits
+learner:
+  num_ranks: 4
+ray:
+  colocate: false
+  num_gpus_per_learner: 1.0
+  num_gpus_per_rollout: 1.0

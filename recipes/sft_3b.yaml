@@ -1,0 +1,6 @@
+# sft_7b with Qwen2.5-VL-3B-Instruct (the paper's 3B variant).
+#   python -m r2dist.launch recipe=sft_3b data.train_path=PATH data.eval_path=PATH
+extends: sft_7b
+output_dir: outputs/sft_3b
+model:
+  name_or_path: Qwen/Qwen2.5-VL-3B-Instruct

@@ -1,0 +1,45 @@
+# Stage 1 of the paper (SPEC §2): SFT of Qwen2.5-VL-7B-Instruct on the
+# four-step CoT dataset (nuScenesR²-6K), 8 GPUs under Ray, DeepSpeed ZeRO-3.
+#   python -m r2dist.launch recipe=sft_7b data.train_path=PATH data.eval_path=PATH
+# The paper gives no SFT hyperparameters: those under `sft:` are ours (a common
+# recipe for full fine-tuning of Qwen2.5-VL: lr 1e-5, cosine, ~2 epochs).
+output_dir: outputs/sft_7b
+runtime: ray
+stages: [sft]
+model:
+  name_or_path: Qwen/Qwen2.5-VL-7B-Instruct
+  dtype: bfloat16
+  max_pixels: 401408
+  gradient_checkpointing: true  # ours: activations of 7B at long CoT lengths
+  freeze_vision: false  # SPEC §2: the vision tower is trained too
+data:
+  source: disk
+  train_path: data/nuscenes_r2_6k/train  # dataset directories (samples.jsonl + images/)
+  eval_path: data/nuscenes/val
+  cot_style: full
+  prompt_style: paper
+  decimals: 2
+sft:  # ours, see above
+  steps: 375  # ~2 epochs of 6,000 samples at 32 per step
+  batch_size: 32
+  micro_batch_size: 1
+  lr: 1.0e-5
+  min_lr_ratio: 0.1
+  warmup_steps: 12
+  schedule: cosine
+  weight_decay: 0.0
+  max_grad_norm: 1.0
+learner:
+  backend: deepspeed
+  zero_stage: 3
+  num_ranks: 8
+ray:
+  num_gpus_per_learner: 1.0
+checkpoint:
+  every_n_steps: 125
+  keep_last: 2
+
+# SFT ablations (SPEC §2), as override lines:
+#   python -m r2dist.launch recipe=sft_7b data.cot_style=no_structure output_dir=outputs/sft_7b_no_structure
+#   python -m r2dist.launch recipe=sft_7b data.cot_style=no_reflection output_dir=outputs/sft_7b_no_reflection
+#   python -m r2dist.launch recipe=sft_7b data.cot_style=none output_dir=outputs/sft_7b_answer_only
