@@ -8,11 +8,14 @@ one ``error:`` line and exit status 2, never a traceback.
 from __future__ import annotations
 
 import json
+import logging
+import os
 import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from r2dist.data.io import DatasetError
 from r2dist.recipes import RecipeError, available_recipes, load_config, save_config
 
 USAGE = """\
@@ -50,6 +53,21 @@ def _resume_hint(args: Sequence[str]) -> str:
     return shlex.join(["python", "-m", "r2dist.launch", *kept, "resume=auto"])
 
 
+def quiet_libraries() -> None:
+    """Keep the console for r2dist's own progress bars: no per-file HF bars or DS banners."""
+    os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+    os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+    import torch
+
+    if not torch.cuda.is_available():
+        os.environ.setdefault("DS_ACCELERATOR", "cpu")
+    import transformers
+
+    transformers.utils.logging.set_verbosity_error()
+    transformers.utils.logging.disable_progress_bar()
+    logging.getLogger("DeepSpeed").setLevel(logging.ERROR)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -65,10 +83,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if dry_run:
             print((output_dir / "config.yaml").read_text(), end="")
             return 0
+        quiet_libraries()
         from r2dist.train import pipeline  # lazy: the CLI's errors need no training stack
 
         result = pipeline.run(cfg)
-    except RecipeError as exc:
+    except (RecipeError, DatasetError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

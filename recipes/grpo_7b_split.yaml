@@ -9,8 +9,6 @@ rollout:
   tensor_parallel_size: 1
   gpu_memory_utilization: 0.85
   sleep_when_idle: false  # its GPUs are its own
-grpo:
-  micro_batch_size: 1  # 4-way ZeRO-3 shards leave room for one 5.6k-token response's logits
 learner:
   num_ranks: 4
 ray:

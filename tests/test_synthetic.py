@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import math
 from pathlib import Path
 
@@ -244,3 +245,38 @@ def test_scene_rejects_events_after_t0() -> None:
             10.0,
             "straight",
         )
+
+
+# ----------------------------------------------------------------------------- tools
+
+
+def _tool(name: str):
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_make_synthetic_and_inspect(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "ds"
+    argv = ["--out", str(out), "--n", "12", "--seed", "2", "--image-size", "48", "--no-progress"]
+    assert _tool("make_synthetic").main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "wrote 12 samples" in printed and "left_turn" in printed
+    png = tmp_path / "grid.png"
+    assert _tool("inspect_dataset").main([str(out), "--out", str(png), "--n", "4"]) == 0
+    printed = capsys.readouterr().out
+    assert "current speed (m/s)" in printed and "max path curvature" in printed
+    assert png.stat().st_size > 10_000
+
+
+def test_inspect_reports_a_bad_row_in_one_line(tmp_path: Path, capsys) -> None:
+    out = generate_dataset(tmp_path / "ds", 2, seed=0, image_size=32)
+    lines = (out / "samples.jsonl").read_text().splitlines()
+    lines[1] = lines[1].replace('"future":[[', '"future":[[NaN,0.0],[', 1)  # now 7 waypoints
+    (out / "samples.jsonl").write_text("\n".join(lines) + "\n")
+    assert _tool("inspect_dataset").main([str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Traceback" not in err
+    assert f"{out / 'samples.jsonl'}:2: field 'future': expected 6 waypoints, got 7" in err

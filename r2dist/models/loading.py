@@ -71,7 +71,7 @@ def build_tiny(model_cfg: ModelConfig, corpus: list[str], out_dir: Path, seed: i
     """Train a tokenizer on ``corpus``, build a random tiny Qwen2.5-VL, save both in HF format."""
     tokenizer = train_tokenizer(corpus, model_cfg.tiny.vocab_size)
     image_processor = Qwen2VLImageProcessorPil(
-        min_pixels=model_cfg.min_pixels, max_pixels=model_cfg.max_pixels
+        size={"shortest_edge": model_cfg.min_pixels, "longest_edge": model_cfg.max_pixels}
     )
     processor = VisionTextProcessor(tokenizer, image_processor)
     torch.manual_seed(seed)
@@ -85,8 +85,6 @@ def build_tiny(model_cfg: ModelConfig, corpus: list[str], out_dir: Path, seed: i
 def load_processor(path: str | Path, model_cfg: ModelConfig) -> VisionTextProcessor:
     processor = VisionTextProcessor.from_pretrained(path)
     # The recipe's pixel budget wins over what the checkpoint was saved with.
-    processor.image_processor.min_pixels = model_cfg.min_pixels
-    processor.image_processor.max_pixels = model_cfg.max_pixels
     processor.image_processor.size = {
         "shortest_edge": model_cfg.min_pixels,
         "longest_edge": model_cfg.max_pixels,

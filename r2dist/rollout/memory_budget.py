@@ -4,7 +4,7 @@ Learner (DeepSpeed ZeRO-3, bf16 mixed precision, Adam) keeps 16 bytes a
 parameter sharded over its K ranks: bf16 weights (2) + bf16 gradients (2) +
 fp32 master weights, Adam m and v (4 + 4 + 4). On top: the fp32 gradient of the
 optimizer sub-group being stepped, the gathered layers ZeRO-3 keeps live, the
-reference model (bf16; replicated on every rank as ``Learner`` builds it now),
+reference model (bf16, sharded like the policy when ZeRO-3 spans several ranks),
 activations under gradient checkpointing and the logits of one micro-batch,
 which dominate at a 152k vocabulary. vLLM takes ``gpu_memory_utilization`` of
 the GPU: its weights, an activation/CUDA-graph reserve, and the rest as KV cache.
@@ -113,11 +113,18 @@ class Workload:
             prompt_tokens,
             cfg.rollout.max_new_tokens,
             reference=cfg.algorithm.kl_coef > 0,
+            reference_sharded=_zero3_over_ranks(cfg),
         )
 
     @property
     def seq_tokens(self) -> int:
         return self.prompt_tokens + self.response_tokens
+
+
+def _zero3_over_ranks(cfg: Config) -> bool:
+    """As ``Learner`` builds it: the reference is sharded when the policy is ZeRO-3 over >1 rank."""
+    lc = cfg.learner
+    return lc.backend == "deepspeed" and lc.zero_stage == 3 and lc.num_ranks > 1
 
 
 def learner_lines(m: ModelShape, lay: Layout, w: Workload) -> dict[str, float]:
@@ -152,7 +159,9 @@ RESIDENT = (
 )
 
 
-def rollout_lines(m: ModelShape, lay: Layout, w: Workload, capacity: float = H100_80GB_GIB) -> dict[str, float]:
+def rollout_lines(
+    m: ModelShape, lay: Layout, w: Workload, capacity: float = H100_80GB_GIB
+) -> dict[str, float]:
     """GiB per vLLM GPU; the KV pool is what ``gpu_memory_utilization`` leaves."""
     tp = lay.tensor_parallel
     total = lay.gpu_memory_utilization * capacity
@@ -191,7 +200,11 @@ class Budget:
             for phase, total in self.totals().items()
             if total > self.capacity
         ]
-        pools = [lines["vLLM KV cache pool"] for lines in self.phases.values() if "vLLM KV cache pool" in lines]
+        pools = [
+            lines["vLLM KV cache pool"]
+            for lines in self.phases.values()
+            if "vLLM KV cache pool" in lines
+        ]
         if pools and min(pools) < self.kv_needed:
             out.append(f"KV cache pool {min(pools):.1f} GiB < {self.kv_needed:.1f} GiB needed")
         return out
@@ -204,13 +217,13 @@ def budget(m: ModelShape, lay: Layout, w: Workload, capacity: float = H100_80GB_
     if not lay.colocated:
         return Budget({"learner GPU": learner, "rollout GPU": rollout}, kv, capacity)
     resident = {k: v for k, v in learner.items() if k in RESIDENT}
-    staging = 2 * max(lay.bucket_bytes, m.largest_tensor_bytes) / GIB
+    chunk = max(lay.bucket_bytes, m.largest_tensor_bytes) / GIB  # gathered, shared by IPC
     phases = {
         "training (vLLM asleep)": {**learner, "vLLM asleep": VLLM_ASLEEP_GIB},
         "weight sync": {
             **resident,
             "vLLM weights, bf16": rollout["vLLM weights, bf16"],
-            "gathered + packed bucket": staging,
+            "gathered chunk shared by CUDA IPC": chunk,
         },
         "rollout (learner idle)": {**resident, **rollout},
     }

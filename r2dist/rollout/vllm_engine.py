@@ -13,7 +13,6 @@ weights alone to receive a sync, and wakes fully for the next ``generate``.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,16 +30,17 @@ from r2dist.rollout.vllm_inputs import (
     to_generations,
     vllm_prompt,
 )
-from r2dist.rollout.vllm_sync import EXTENSION, ipc_handle
-from r2dist.runtime.buckets import BucketSpec, check_version, pack, plan_buckets
+from r2dist.rollout.vllm_sync import EXTENSION, ipc_handles
+from r2dist.runtime.buckets import BucketSpec, check_version
 
 log = logging.getLogger(__name__)
 
 # Longest prompt the engine must hold: the authors' run script allows 16384.
 MAX_PROMPT_TOKENS = 16384
 INSTALL_HINT = (
-    "rollout.engine=vllm needs vLLM, which is not installed here: on a GPU node run "
-    "pip install -e '.[gpu]' (see docs/gpu.md); machines without a GPU use rollout.engine=hf"
+    "rollout.engine=vllm needs the 'gpu' extra (vllm==0.34.0), which is not installed here: "
+    "on a GPU node follow docs/gpu.md (pip install vllm==0.34.0, then pip install --no-deps -e .); "
+    "machines without a GPU use rollout.engine=hf"
 )
 
 
@@ -103,8 +103,6 @@ class VLLMRolloutEngine:
         r = cfg.rollout
         if Path(model_path).is_dir():
             ensure_full_processor(model_path)
-        # IPC handles (colocated syncs) are pickled between our own processes.
-        os.environ.setdefault("VLLM_ALLOW_INSECURE_SERIALIZATION", "1")
         self.llm = vllm.LLM(
             model=str(model_path),
             dtype=cfg.model.dtype,
@@ -152,10 +150,14 @@ class VLLMRolloutEngine:
     ) -> list[list[float]]:
         """Teacher-forced log p of each response token under the engine's weights."""
         self.wake_up()
-        requests = [vllm_prompt(p, self.processor, r) for p, r in zip(prompts, responses, strict=True)]
+        requests = [
+            vllm_prompt(p, self.processor, r) for p, r in zip(prompts, responses, strict=True)
+        ]
         params = self._sampling_params(max_tokens=1, temperature=0.0, prompt_logprobs=0)
         outputs = self.llm.generate(requests, params, use_tqdm=False)
-        return [response_logprobs(o.prompt_logprobs, r) for o, r in zip(outputs, responses, strict=True)]
+        return [
+            response_logprobs(o.prompt_logprobs, r) for o, r in zip(outputs, responses, strict=True)
+        ]
 
     # ----------------------------------------------------------------- sleep mode
 
@@ -174,39 +176,45 @@ class VLLMRolloutEngine:
 
     # ----------------------------------------------------------------- weight sync
 
-    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int | None = None) -> None:
-        """In-node sync by CUDA IPC, bucket by bucket (the colocated and local path).
+    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int | None = None) -> int:
+        """In-node sync by CUDA IPC (the local and colocated path); returns bytes.
 
-        CPU tensors are staged on this process's current GPU one bucket at a time.
+        CPU tensors (e.g. from the Ray object store) are staged on this GPU first.
+        """
+        device = torch.device("cuda", torch.cuda.current_device())
+        on_gpu = {name: t.to(device) for name, t in weights.items()}
+        version = self.weight_version + 1 if version is None else version
+        return self.load_ipc_weights(ipc_handles(on_gpu), version)
+
+    def load_ipc_weights(self, handles: list, version: int, final: bool = True) -> int:
+        """Load weights another process on this GPU shares (``vllm_sync.ipc_handles``).
+
+        Send a sync in chunks with ``final=False`` on all but the last.
         """
         if self.tensor_parallel_size != 1:
             raise NotImplementedError(
-                "a CUDA IPC sync needs rollout.tensor_parallel_size=1; use the NCCL path"
+                "a CUDA IPC sync needs rollout.tensor_parallel_size=1; use NCCL"
             )
-        version = self.weight_version + 1 if version is None else version
         check_version(version, self.weight_version)
         self.wake_up(["weights"])
-        device = torch.device("cuda", torch.cuda.current_device())
-        meta = ((name, t.shape, t.dtype) for name, t in weights.items())
-        for spec in plan_buckets(meta, self.bucket_bytes):
-            flat = pack(spec, [weights[name] for name in spec.names], device)
-            self.llm.collective_rpc(
-                "load_ipc_bucket", args=(spec.as_plain(), ipc_handle(flat), version)
-            )
-            del flat
-        self.llm.collective_rpc("commit_weights", args=(version,))
-        self._weights_changed(version)
+        got = self.llm.collective_rpc("load_ipc_weights", args=(handles, version, final))
+        if final:
+            self._weights_changed(version)
+        return int(got[0])
 
     def init_weight_group(
-        self, master_addr: str, master_port: int, rank_offset: int, world_size: int
+        self, host: str, port: int, rank_offset: int, world_size: int, timeout_s: float = 600.0
     ) -> list[int]:
-        """Join the learner's NCCL group; blocks until the learner (rank 0) joins too."""
+        """Join the learner's NCCL sync group (``weight_sync.SyncGroup``), one rank per worker.
+
+        Blocks until every member has joined: run it beside the learner's ``join_sync``.
+        """
         return self.llm.collective_rpc(
-            "init_weight_group", args=(master_addr, master_port, rank_offset, world_size)
+            "init_weight_group", args=(host, port, rank_offset, world_size, timeout_s)
         )
 
     def receive_weights(self, plan: Sequence[BucketSpec], version: int) -> int:
-        """Receive one NCCL sync while the learner runs ``broadcast_weights``; returns bytes."""
+        """Receive one sync while the learner runs ``weight_sync.push_weights``; returns bytes."""
         self.wake_up(["weights"])
         plain = [spec.as_plain() for spec in plan]
         got = self.llm.collective_rpc("receive_weights", args=(plain, version))

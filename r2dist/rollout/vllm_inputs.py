@@ -80,7 +80,9 @@ def vllm_prompt(
 ) -> dict[str, Any]:
     """A vLLM ``TokensPrompt`` dict; ``response`` tokens are appended (for scoring)."""
     ids = collapse_image_pads(prompt.input_ids, processor.image_token_id) + list(response)
-    image = image_from_patches(prompt.pixel_values, prompt.image_grid_thw, processor.image_processor)
+    image = image_from_patches(
+        prompt.pixel_values, prompt.image_grid_thw, processor.image_processor
+    )
     return {"prompt_token_ids": ids, "multi_modal_data": {"image": image}}
 
 
@@ -118,7 +120,9 @@ def token_logprobs_of(positions: Sequence[Any] | None, ids: Sequence[int]) -> li
     return [float(pos[tok].logprob) for pos, tok in zip(positions, ids, strict=True)]
 
 
-def to_generations(completions: Sequence[Any], processor: VisionTextProcessor) -> list[SampledGeneration]:
+def to_generations(
+    completions: Sequence[Any], processor: VisionTextProcessor
+) -> list[SampledGeneration]:
     """vLLM ``CompletionOutput``s of one request, in sample order, as r2dist generations.
 
     Texts are decoded by r2dist's processor so both engines return the same text
@@ -129,7 +133,10 @@ def to_generations(completions: Sequence[Any], processor: VisionTextProcessor) -
         ids = list(c.token_ids)
         out.append(
             SampledGeneration(
-                ids, processor.decode(ids), c.finish_reason == "stop", token_logprobs_of(c.logprobs, ids)
+                ids,
+                processor.decode(ids),
+                c.finish_reason == "stop",
+                token_logprobs_of(c.logprobs, ids),
             )
         )
     return out

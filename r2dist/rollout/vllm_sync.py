@@ -1,133 +1,144 @@
-"""Weight updates into vLLM: the worker extension and the learner's sending side.
+"""Weight updates into vLLM: the worker extension, and CUDA IPC handles.
 
-Two transports, one bucket layout (``r2dist.runtime.buckets``):
+Two transports:
 
-- NCCL broadcast (learner and vLLM on different GPUs): learner rank 0 and every
-  vLLM worker join a stateless group of their own (vLLM's
-  ``StatelessProcessGroup`` + ``PyNcclCommunicator``, independent of both sides'
-  torch.distributed worlds); rank 0 broadcasts header + payload per bucket.
-- CUDA IPC (colocated: learner and vLLM share a GPU, where NCCL cannot have two
-  ranks on one device): the sender packs a bucket on the GPU and passes its IPC
-  handle; the worker maps it and loads it without a copy of the bucket.
+- NCCL broadcast (learner and vLLM on different GPUs): each vLLM worker joins
+  the learner's sync group as one more member of ``r2dist.runtime.weight_sync``'s
+  ``SyncGroup`` (its own TCPStore and NCCL process group, outside both sides'
+  torch.distributed worlds), so the learner's side is the Ray runtime's
+  ``push_weights`` unchanged: buckets of ``r2dist.runtime.buckets``, each after
+  its version header.
+- CUDA IPC (colocated: learner and vLLM share a GPU, and NCCL cannot put two
+  ranks on one device): the sender passes IPC handles of its GPU tensors; the
+  worker maps them and loads them, no copy on the way.
 
-vLLM is imported inside the methods only: this module is importable anywhere.
+Either way the worker loads through vLLM's own ``reload_weights`` (HF names in,
+checkpoint format; it resets the encoder and multi-modal caches, whose vision
+embeddings came from the old weights). vLLM and the sync group are imported
+inside methods only: this module is importable anywhere.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Iterator, Mapping, Sequence
 
 import torch
 
 from r2dist.runtime.buckets import (
+    BucketReceiver,
     BucketSpec,
-    WeightVersionError,
     check_version,
-    receive_buckets,
-    send_buckets,
-    unpack,
+    dtype_from_name,
+    dtype_name,
 )
 
 # The ``worker_extension_cls`` passed to ``vllm.LLM``.
 EXTENSION = "r2dist.rollout.vllm_sync.WeightSyncExtension"
-
-_IPC_DEVICE_ARG = 6  # position of the device index in torch's rebuild_cuda_tensor args
-
-
-def stateless_nccl_group(
-    master_addr: str, master_port: int, rank: int, world_size: int, device: torch.device
-) -> Any:
-    """A PyNccl communicator over a TCP rendezvous at ``master_addr:master_port`` (rank 0 hosts)."""
-    from vllm.distributed.device_communicators.pynccl import PyNcclCommunicator
-    from vllm.distributed.utils import StatelessProcessGroup
-
-    pg = StatelessProcessGroup.create(
-        host=master_addr, port=master_port, rank=rank, world_size=world_size
-    )
-    return PyNcclCommunicator(pg, device=device)
+SYNC_TIMEOUT_S = 600.0
 
 
-def _broadcaster(group: Any):
-    def broadcast(t: torch.Tensor) -> None:
-        group.broadcast(t, src=0, stream=torch.cuda.current_stream())
+def ipc_handles(named: Mapping[str, torch.Tensor]) -> list[list]:
+    """[name, handle] of each CUDA tensor, in plain types (they travel through vLLM's RPC).
 
-    return broadcast
-
-
-# --------------------------------------------------------------------------- learner side
-
-
-def open_sender_group(master_addr: str, master_port: int, world_size: int, device: torch.device) -> Any:
-    """Rank 0 of the weight group; blocks until every vLLM worker has joined."""
-    return stateless_nccl_group(master_addr, master_port, 0, world_size, device)
-
-
-def broadcast_weights(
-    group: Any, named: Mapping[str, torch.Tensor], plan: Sequence[BucketSpec], version: int
-) -> int:
-    """Send one sync over NCCL (the vLLM side runs ``receive_weights`` at the same time)."""
-    device = torch.device("cuda", torch.cuda.current_device())
-    sent = send_buckets(named, plan, version, _broadcaster(group), device)
-    torch.cuda.current_stream().synchronize()
-    return sent
-
-
-def ipc_handle(flat: torch.Tensor) -> tuple:
-    """Picklable handle of a CUDA buffer; keep ``flat`` alive until the receiver has loaded it."""
+    Keep the tensors alive until the receiver has loaded them.
+    """
     from torch.multiprocessing.reductions import reduce_tensor
 
     torch.cuda.current_stream().synchronize()
-    _, args = reduce_tensor(flat)
-    return args
+    out = []
+    for name, t in named.items():
+        if t.device.type != "cuda":
+            raise ValueError(f"'{name}' is on {t.device}: a CUDA IPC sync sends CUDA tensors")
+        # (cls, size, stride, offset, storage_cls, dtype, device, handle, size_bytes,
+        #  offset_bytes, requires_grad, ref_handle, ref_offset, event_handle, event_sync)
+        a = reduce_tensor(t.detach())[1]
+        shape = [list(a[1]), list(a[2]), a[3], dtype_name(a[5])]
+        out.append([name, [*shape, *a[6:10], False, *a[11:]]])
+    return out
+
+
+def _rebuild(handle: Sequence, device_index: int) -> torch.Tensor:
+    from torch.multiprocessing.reductions import rebuild_cuda_tensor
+
+    size, stride, offset, dtype, _, *storage = handle
+    # Same GPU, maybe another index for it in this process: use ours.
+    return rebuild_cuda_tensor(
+        torch.Tensor,
+        size,
+        stride,
+        offset,
+        torch.storage.TypedStorage,
+        dtype_from_name(dtype),
+        device_index,
+        *storage,
+    )
 
 
 # --------------------------------------------------------------------------- vLLM side
 
 
 class WeightSyncExtension:
-    """Mixed into vLLM's GPU worker (``self`` is the worker: model_runner, device, rank).
+    """Mixed into vLLM's GPU worker (``self`` is the worker: device, rank, reload_weights).
 
     ``_r2_version`` is the version of the weights held; a sync must be newer.
     Call through ``LLM.collective_rpc(name, args=...)``; every worker runs it.
     """
 
     def init_weight_group(
-        self, master_addr: str, master_port: int, rank_offset: int, world_size: int
+        self,
+        host: str,
+        port: int,
+        rank_offset: int,
+        world_size: int,
+        timeout_s: float = SYNC_TIMEOUT_S,
     ) -> int:
-        """Join the learner's NCCL weight group as rank ``rank_offset + worker rank``."""
-        rank = rank_offset + int(getattr(self, "rank", 0))
-        self._r2_group = stateless_nccl_group(master_addr, master_port, rank, world_size, self.device)
+        """Join the learner's NCCL sync group as rank ``rank_offset + worker rank``."""
+        from r2dist.runtime.weight_sync import SyncGroup
+
+        rank = rank_offset + int(self.rank)
+        self._r2_group = None  # leave a previous group first
+        self._r2_group = SyncGroup(host, port, rank, world_size, "nccl", timeout_s)
         return rank
 
     def receive_weights(self, plan: list, version: int) -> int:
-        """Receive one NCCL sync (``plan``: ``BucketSpec.as_plain()`` each); returns bytes."""
+        """Receive and load one sync of ``push_weights`` (``plan``: ``as_plain()`` specs); bytes.
+
+        Buckets are loaded as they arrive. A refused sync is drained, leaves the
+        weights as they were, and raises.
+        """
         specs = [BucketSpec.from_plain(p) for p in plan]
-        got = receive_buckets(
-            specs, version, _broadcaster(self._r2_group), self._r2_load, self._r2_current(), self.device
-        )
-        torch.cuda.current_stream().synchronize()
+        group = self._r2_group
+        rx = BucketReceiver(specs, version, group.broadcast, self._r2_current(), group.device)
+        try:
+            if rx.problem is None:
+                self._r2_reload(rx.tensors())
+        finally:
+            rx.drain()
+        rx.check()
         self._r2_version = version
-        return got
+        return rx.nbytes
 
-    def load_ipc_bucket(self, plain_spec: list, handle: tuple, version: int) -> int:
-        """Load one bucket shared by CUDA IPC; ``commit_weights`` ends the sync."""
-        from torch.multiprocessing.reductions import rebuild_cuda_tensor
+    def load_ipc_weights(self, handles: list, version: int, final: bool = True) -> int:
+        """Load weights shared by CUDA IPC (``ipc_handles``); returns bytes.
 
+        A sync may come in chunks (a learner gathers its ZeRO-3 shards a group
+        at a time); the version counts as loaded after the ``final`` chunk.
+        """
         check_version(version, self._r2_current())
-        spec = BucketSpec.from_plain(plain_spec)
-        args = list(handle)
-        args[_IPC_DEVICE_ARG] = self.device.index  # same GPU; this process's index for it
-        flat = rebuild_cuda_tensor(*args)
-        self._r2_load(unpack(spec, flat))
-        torch.cuda.current_stream().synchronize()
-        return spec.nbytes
+        index = self.device.index
+        nbytes = 0
 
-    def commit_weights(self, version: int) -> int:
-        """Mark the buckets loaded since the last commit as weights of ``version``."""
-        check_version(version, self._r2_current())
-        self._r2_version = version
-        return version
+        def tensors() -> Iterator[tuple[str, torch.Tensor]]:
+            nonlocal nbytes
+            for name, handle in handles:
+                t = _rebuild(handle, index)
+                nbytes += t.numel() * t.element_size()
+                yield name, t
+
+        self._r2_reload(tensors())
+        if final:
+            self._r2_version = version
+        return nbytes
 
     def weight_version(self) -> int:
         return self._r2_current()
@@ -135,18 +146,6 @@ class WeightSyncExtension:
     def _r2_current(self) -> int:
         return int(getattr(self, "_r2_version", 0))
 
-    def _r2_load(self, weights: list[tuple[str, torch.Tensor]]) -> None:
-        """HF names in: the model's loader maps them (e.g. model.language_model.* for Qwen2.5-VL)."""
-        runner = self.model_runner
-        model = runner.get_model() if hasattr(runner, "get_model") else runner.model
-        model.load_weights(weights=weights)
-
-
-__all__ = [
-    "EXTENSION",
-    "WeightSyncExtension",
-    "WeightVersionError",
-    "broadcast_weights",
-    "ipc_handle",
-    "open_sender_group",
-]
+    def _r2_reload(self, weights: Iterator[tuple[str, torch.Tensor]]) -> None:
+        self.reload_weights(weights_iterator=weights, is_checkpoint_format=True)
+        torch.cuda.current_stream().synchronize()

@@ -4,18 +4,18 @@ A sync moves the learner's tensors in buckets: each bucket is one flat uint8
 buffer holding several tensors back to back (each start aligned to ``ALIGN``
 bytes), described by names, shapes and dtypes alone. A receiver that holds the
 plan (the list of ``BucketSpec``) can allocate every buffer and unpack it with
-no other message, so the same code serves gloo on CPU (Ray), NCCL into vLLM and
-CUDA IPC into a colocated vLLM: only the ``broadcast`` callable differs.
+no other message, so the same code serves gloo on CPU (Ray) and NCCL into vLLM:
+only the ``broadcast`` callable differs.
 
 On broadcast transports each bucket is preceded by an int64 header (version,
 index, nbytes). A receiver refuses a sync whose version is not newer than the
-weights it holds, or whose headers disagree with its plan: it still drains every
-bucket, so the sender never hangs, loads nothing, and raises.
+weights it holds, or whose headers disagree with its plan: it loads nothing
+more, still drains every bucket so the sender never hangs, and raises.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -141,22 +141,32 @@ def pack(
 def unpack(spec: BucketSpec, flat: torch.Tensor) -> list[tuple[str, torch.Tensor]]:
     """(name, tensor) views into ``flat``: no copy."""
     if flat.dtype != torch.uint8 or flat.numel() != spec.nbytes:
-        raise ValueError(f"bucket buffer must be {spec.nbytes} uint8, got {flat.numel()} {flat.dtype}")
+        raise ValueError(
+            f"bucket buffer must be {spec.nbytes} uint8, got {flat.numel()} {flat.dtype}"
+        )
     out = []
-    for name, shape, dtype, offset in zip(spec.names, spec.shapes, spec.dtypes, spec.offsets, strict=True):
+    for name, shape, dtype, offset in zip(
+        spec.names, spec.shapes, spec.dtypes, spec.offsets, strict=True
+    ):
         n = _nbytes(shape, dtype)
         out.append((name, flat[offset : offset + n].view(dtype_from_name(dtype)).view(shape)))
     return out
 
 
-def header(version: int, index: int, nbytes: int, device: torch.device | None = None) -> torch.Tensor:
+def header(
+    version: int, index: int, nbytes: int, device: torch.device | None = None
+) -> torch.Tensor:
     return torch.tensor([version, index, nbytes], dtype=torch.int64, device=device)
+
+
+def _stale(version: int, current: int) -> str:
+    return f"refused weights of version {version}: version {current} is loaded"
 
 
 def check_version(version: int, current: int) -> None:
     """A sync must bring weights newer than those held."""
     if version <= current:
-        raise WeightVersionError(f"refused weights of version {version}: version {current} is loaded")
+        raise WeightVersionError(_stale(version, current))
 
 
 def send_buckets(
@@ -176,6 +186,68 @@ def send_buckets(
     return total
 
 
+class BucketReceiver:
+    """The receiving end of one broadcast sync: buckets arrive as they are iterated.
+
+    ``tensors()`` yields (name, tensor) views bucket by bucket, so a loader can
+    consume a sync without holding all of it. A stale version (not newer than
+    ``current_version``) or a header that disagrees with the plan sets
+    ``problem``; nothing further is yielded, but ``drain()`` still receives every
+    remaining bucket so the sender never hangs; ``check()`` then raises.
+    """
+
+    def __init__(
+        self,
+        plan: Sequence[BucketSpec],
+        version: int,
+        broadcast: Broadcast,
+        current_version: int,
+        device: torch.device | None = None,
+    ):
+        self.plan = list(plan)
+        self.version = version
+        self.broadcast = broadcast
+        self.device = device
+        self.problem: str | None = None
+        if version <= current_version:
+            self.problem = _stale(version, current_version)
+        self.nbytes = 0
+        self._buckets = self._receive()
+
+    def _receive(self) -> Iterator[list[tuple[str, torch.Tensor]]]:
+        for index, spec in enumerate(self.plan):
+            head = torch.empty(HEADER_LEN, dtype=torch.int64, device=self.device)
+            self.broadcast(head)
+            got = [int(v) for v in head.tolist()]
+            if got[2] != spec.nbytes:  # sizes disagree: receiving on would corrupt the stream
+                raise WeightVersionError(
+                    f"bucket {index} has {got[2]} bytes, the plan says {spec.nbytes}"
+                )
+            flat = torch.empty(spec.nbytes, dtype=torch.uint8, device=self.device)
+            self.broadcast(flat)
+            self.nbytes += spec.nbytes
+            if self.problem is None and got[:2] != [self.version, index]:
+                self.problem = f"bucket {index} of sync {self.version} arrived as bucket {got[1]} of sync {got[0]}"
+            if self.problem is None:
+                yield unpack(spec, flat)
+
+    def buckets(self) -> Iterator[list[tuple[str, torch.Tensor]]]:
+        return self._buckets
+
+    def tensors(self) -> Iterator[tuple[str, torch.Tensor]]:
+        for bucket in self._buckets:
+            yield from bucket
+
+    def drain(self) -> None:
+        """Receive whatever the sender still sends of this sync."""
+        for _ in self._buckets:
+            pass
+
+    def check(self) -> None:
+        if self.problem is not None:
+            raise WeightVersionError(self.problem)
+
+
 def receive_buckets(
     plan: Sequence[BucketSpec],
     version: int,
@@ -184,28 +256,12 @@ def receive_buckets(
     current_version: int,
     device: torch.device | None = None,
 ) -> int:
-    """Receive every bucket of ``plan`` and ``load`` it; returns payload bytes.
-
-    Refusals drain the remaining buckets (the collective stays in step), load
-    nothing more, then raise ``WeightVersionError``.
-    """
-    problem = None
-    if version <= current_version:
-        problem = f"refused weights of version {version}: version {current_version} is loaded"
-    total = 0
-    for index, spec in enumerate(plan):
-        head = torch.empty(HEADER_LEN, dtype=torch.int64, device=device)
-        broadcast(head)
-        got = [int(v) for v in head.tolist()]
-        if got[2] != spec.nbytes:  # sizes disagree: receiving further would corrupt the stream
-            raise WeightVersionError(f"bucket {index} has {got[2]} bytes, the plan says {spec.nbytes}")
-        flat = torch.empty(spec.nbytes, dtype=torch.uint8, device=device)
-        broadcast(flat)
-        total += spec.nbytes
-        if problem is None and got[:2] != [version, index]:
-            problem = f"bucket {index} of sync {version} arrived as bucket {got[1]} of sync {got[0]}"
-        if problem is None:
-            load(unpack(spec, flat))
-    if problem is not None:
-        raise WeightVersionError(problem)
-    return total
+    """Receive one sync, ``load`` each bucket; returns payload bytes (or raises a refusal)."""
+    rx = BucketReceiver(plan, version, broadcast, current_version, device)
+    try:
+        for bucket in rx.buckets():
+            load(bucket)
+    finally:
+        rx.drain()
+    rx.check()
+    return rx.nbytes

@@ -14,6 +14,7 @@ the rollout engine loaded the same ones from the same checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import socket
 from collections.abc import Sequence
@@ -21,7 +22,15 @@ from collections.abc import Sequence
 import torch
 import torch.distributed as dist
 
-from r2dist.runtime.buckets import BucketSpec, header, pack, plan_buckets, receive_buckets
+from r2dist.runtime.buckets import (
+    HEADER_LEN,
+    BucketSpec,
+    WeightVersionError,
+    check_version,
+    header,
+    plan_buckets,
+    unpack,
+)
 
 
 def _node_ip() -> str:
@@ -72,9 +81,42 @@ class SyncGroup:
 
     def broadcast(self, tensor: torch.Tensor) -> None:
         """In place, from rank 0."""
+        self.broadcast_async(tensor).wait()
+
+    def broadcast_async(self, tensor: torch.Tensor):
+        """Start an in-place broadcast from rank 0; returns its ``Work`` (``.wait()``)."""
         options = dist.BroadcastOptions()
         options.rootRank = 0
-        self._pg.broadcast([tensor], options).wait()
+        return self._pg.broadcast([tensor], options)
+
+
+class Staging:
+    """Two reusable send buffers: bucket k+1 is packed while bucket k is on the wire,
+    and no sync allocates (or page-faults) fresh memory after the first."""
+
+    def __init__(self) -> None:
+        self._buffers: list[torch.Tensor | None] = [None, None]
+        self._works: list[list] = [[], []]
+
+    def take(self, slot: int, nbytes: int, device: torch.device) -> torch.Tensor:
+        """Slot ``slot``'s buffer, once the bucket last sent from it has left."""
+        self._drain(slot)
+        buf = self._buffers[slot]
+        if buf is None or buf.numel() < nbytes or buf.device != device:
+            buf = self._buffers[slot] = torch.empty(nbytes, dtype=torch.uint8, device=device)
+        return buf[:nbytes]
+
+    def sending(self, slot: int, works: list) -> None:
+        self._works[slot] = works
+
+    def wait(self) -> None:
+        for slot in (0, 1):
+            self._drain(slot)
+
+    def _drain(self, slot: int) -> None:
+        works, self._works[slot] = self._works[slot], []
+        for work in works:
+            work.wait()
 
 
 def parameter_meta(model: torch.nn.Module) -> list[tuple[str, tuple[int, ...], torch.dtype]]:
@@ -90,14 +132,21 @@ def sync_plan(model: torch.nn.Module, bucket_mb: float) -> list[BucketSpec]:
 
 
 def push_weights(
-    model: torch.nn.Module, plan: Sequence[BucketSpec], version: int, group: SyncGroup | None
+    model: torch.nn.Module,
+    plan: Sequence[BucketSpec],
+    version: int,
+    group: SyncGroup | None,
+    staging: Staging | None = None,
 ) -> int:
     """Every learner rank calls this; rank 0 (``group`` set) broadcasts. Returns bytes sent.
 
-    A broadcast error on rank 0 is raised only after the loop, so the other
-    ranks' gathers stay in step and nobody hangs.
+    Rank 0 packs each gathered bucket into a staging buffer and starts its
+    broadcast without waiting, so packing the next bucket overlaps the wire.
+    A broadcast error is raised only after the loop, so the other ranks'
+    gathers stay in step and nobody hangs.
     """
     params = dict(model.named_parameters())
+    staging = staging or Staging()
     error: Exception | None = None
     sent = 0
     for index, spec in enumerate(plan):
@@ -106,30 +155,88 @@ def push_weights(
             if group is None or error is not None:
                 continue
             try:
-                flat = pack(spec, [t.data for t in tensors], group.device)
-                group.broadcast(header(version, index, spec.nbytes, group.device))
-                group.broadcast(flat)
+                flat = staging.take(index % 2, spec.nbytes, group.device)
+                _pack_into(spec, tensors, flat)
+                head = header(version, index, spec.nbytes, group.device)
+                staging.sending(
+                    index % 2, [group.broadcast_async(head), group.broadcast_async(flat)]
+                )
                 sent += spec.nbytes
             except Exception as exc:  # noqa: BLE001 - re-raised once the gathers are done
                 error = exc
+    try:
+        staging.wait()
+    except Exception as exc:  # noqa: BLE001
+        error = error or exc
     if error is not None:
         raise error
     return sent
 
 
+def _pack_into(spec: BucketSpec, tensors: Sequence[torch.Tensor], flat: torch.Tensor) -> None:
+    """``buckets.pack`` into an existing buffer (the padding bytes are left as they are)."""
+    for name, shape, offset, t in zip(spec.names, spec.shapes, spec.offsets, tensors, strict=True):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"tensor '{name}' is {list(t.shape)}, the plan says {list(shape)}")
+        raw = t.data.detach().contiguous().reshape(-1).view(torch.uint8)
+        flat[offset : offset + raw.numel()].copy_(raw)
+
+
 def _gathered(tensors: list[torch.Tensor]):
+    """Gather ZeRO-3 partitions of ``tensors`` for the block (all learner ranks at once)."""
+    partitioned = [t for t in tensors if hasattr(t, "ds_id")]
+    if not partitioned:
+        return contextlib.nullcontext()
     import deepspeed
 
-    partitioned = [t for t in tensors if hasattr(t, "ds_id")]
-    return deepspeed.zero.GatheredParameters(
-        partitioned, modifier_rank=None, enabled=bool(partitioned)
-    )
+    return deepspeed.zero.GatheredParameters(partitioned, modifier_rank=None)
+
+
+class Inbox:
+    """A receiver's bucket buffers, kept from one sync to the next (same plan, same memory)."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._buffers: list[torch.Tensor] = []
+
+    def buffers(self, plan: Sequence[BucketSpec], device: torch.device) -> list[torch.Tensor]:
+        key = (tuple(spec.nbytes for spec in plan), device)
+        if key != self._key:
+            self._buffers = [
+                torch.empty(spec.nbytes, dtype=torch.uint8, device=device) for spec in plan
+            ]
+            self._key = key
+        return self._buffers
 
 
 def pull_weights(
-    group: SyncGroup, plan: Sequence[BucketSpec], version: int, current_version: int
+    group: SyncGroup,
+    plan: Sequence[BucketSpec],
+    version: int,
+    current_version: int,
+    inbox: Inbox | None = None,
 ) -> dict[str, torch.Tensor]:
-    """Receive every bucket of sync ``version``: name -> tensor (views into the buckets)."""
-    weights: dict[str, torch.Tensor] = {}
-    receive_buckets(plan, version, group.broadcast, weights.update, current_version, group.device)
-    return weights
+    """Receive every bucket of sync ``version``: name -> tensor (views into the buckets,
+    valid until the next sync into the same ``inbox``).
+
+    All receives are posted at once (the transport pipelines them); headers are
+    checked when everything has arrived, so a refused sync is still drained and
+    the sender never hangs.
+    """
+    flats = (inbox or Inbox()).buffers(plan, group.device)
+    heads = [torch.empty(HEADER_LEN, dtype=torch.int64, device=group.device) for _ in plan]
+    works = []
+    for head, flat in zip(heads, flats, strict=True):
+        works += [group.broadcast_async(head), group.broadcast_async(flat)]
+    for work in works:
+        work.wait()
+    check_version(version, current_version)
+    for index, (spec, head) in enumerate(zip(plan, heads, strict=True)):
+        got = [int(v) for v in head.tolist()]
+        if got != [version, index, spec.nbytes]:
+            raise WeightVersionError(
+                f"bucket {index} of sync {version} arrived as {got} (version, index, bytes)"
+            )
+    return {
+        name: t for spec, flat in zip(plan, flats, strict=True) for name, t in unpack(spec, flat)
+    }

@@ -37,13 +37,15 @@ def grpo_step(ctx: RunContext, workers, step: int) -> tuple[dict[str, float], li
         advantages = group_advantages(rewards, G, cfg.algorithm.advantage_std)
         batch = GRPOBatch("train", row_ids, [r.token_ids for r in responses])
         with timer("ref"):
-            old_logp = learner.logprobs(batch)
+            # One update per batch: the learner takes logp_old from its own forward.
+            old_logp = learner.logprobs(batch) if cfg.algorithm.num_iterations > 1 else None
             ref_logp = learner.logprobs(batch, reference=True)
         with timer("update"):
             stats = learner.grpo_update(batch, old_logp, ref_logp, advantages)
         with timer("sync"):
             rollout.load_weights(learner.weights(), version=step + 1)
     metrics = step_metrics(cfg, stats, scores, rewards, responses, timer, learner.skipped_steps)
+    metrics.update(getattr(reward, "metrics", dict)())  # runtime=ray: reward/failed_chunks
     return metrics, list(zip(row_ids, responses, scores.rows(), strict=True))
 
 

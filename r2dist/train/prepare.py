@@ -12,8 +12,6 @@ from r2dist.config import Config
 from r2dist.data.io import load_dataset
 from r2dist.data.prompts import build_prompt_text, sft_response
 
-# Bump when the synthetic generator's output changes, so caches are rebuilt.
-SYNTHETIC_CACHE_VERSION = 1
 EVAL_SEED_OFFSET = 1_000_003  # the eval split is drawn from an independent stream
 
 
@@ -33,9 +31,9 @@ def prepare_data(cfg: Config) -> dict[str, Path]:
 
 def synthetic_split(cache: Path, n: int, seed: int, image_size: int) -> Path:
     """Generate into a temporary directory, then rename: a killed run leaves no half cache."""
-    from r2dist.data.synthetic.generate import generate_dataset
+    from r2dist.data.synthetic import GENERATOR_VERSION, generate_dataset
 
-    key = json.dumps({"v": SYNTHETIC_CACHE_VERSION, "n": n, "seed": seed, "size": image_size})
+    key = json.dumps({"v": GENERATOR_VERSION, "n": n, "seed": seed, "size": image_size})
     out = cache / f"synthetic-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
     if (out / "samples.jsonl").exists():
         return out

@@ -100,7 +100,8 @@ def sharded_reference(model, ds_config: dict):
         "steps_per_print": 1 << 30,
     }
     engine, *_ = deepspeed.initialize(model=model, config=config)
-    return engine.eval()
+    engine.eval()  # DeepSpeedEngine.train() returns None, so eval() cannot be chained
+    return engine
 
 
 def saved_state_ranks(path: Path) -> tuple[str, int] | None:

@@ -160,13 +160,16 @@ class Learner:
     def grpo_update(
         self,
         batch: GRPOBatch,
-        old_logp: Sequence[torch.Tensor],
+        old_logp: Sequence[torch.Tensor] | None,
         ref_logp: Sequence[torch.Tensor],
         advantages: torch.Tensor,
     ) -> dict[str, float]:
         """``num_iterations`` optimizer steps on one rollout batch; stats of the last.
 
         ``old_logp`` and ``ref_logp`` hold every row of the batch; this rank trains on its own.
+        ``old_logp`` None: the batch was sampled from the current weights and is used
+        once (num_iterations 1), so the old log-probs are this forward's, detached —
+        the same values a separate pass would give, one forward fewer (as TRL does).
         """
         n = len(batch.ids)
         num_tokens = sum(len(r) for r in batch.response_ids)
@@ -181,7 +184,7 @@ class Learner:
                 mask = micro.target_mask
                 logits = self.engine(**micro.model_kwargs()).logits
                 logp = _target_logprobs(logits, micro)
-                old = _scatter(old_logp[rows], mask)
+                old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
                 ref = _scatter(ref_logp[rows], mask) if ref_logp else None
                 loss, parts = grpo_loss(
                     logp, old, ref, advantages[rows], mask, self.cfg.algorithm,

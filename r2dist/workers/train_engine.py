@@ -116,7 +116,9 @@ class TorchTrainEngine:
 
 
 def deepspeed_config(spec: OptimSpec, zero_stage: int, bf16: bool, offload: bool) -> dict:
-    zero: dict = {"stage": zero_stage}
+    # memory_efficient_linear would patch torch's F.linear for the whole process
+    # (the rollout and reference models too).
+    zero: dict = {"stage": zero_stage, "memory_efficient_linear": False}
     if zero_stage == 3:
         zero["stage3_gather_16bit_weights_on_model_save"] = True
     if offload:

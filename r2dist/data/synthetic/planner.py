@@ -1,8 +1,8 @@
 """Rule-based planner: the "expert" whose decisions become the ground truth.
 
-Longitudinal: the Intelligent Driver Model (IDM) against the nearest obstacle
-on the path (a lead vehicle, a red or yellow light's stop line, a crosswalk
-with a pedestrian on it), plus a curve-speed limit that keeps lateral
+Longitudinal: the Intelligent Driver Model (IDM) behind the lead vehicle on
+the path; a constant-deceleration stop before a red (or yellow) light's stop
+line or a crosswalk with a pedestrian on it; and a curve-speed limit that keeps lateral
 acceleration at a comfortable A_LAT_COMFORT. Lateral: pure pursuit on the
 reference path (lane centre, turn arc, lane-change curve). Every rule reads
 only the current scene, so the future follows from what the t = 0 inputs show.
@@ -24,10 +24,11 @@ IDM_DECEL = 2.5  # m/s^2, comfortable
 IDM_HEADWAY = 1.5  # s
 IDM_GAP = 2.5  # m, standstill gap to a lead vehicle
 LINE_GAP = 1.0  # m, standstill gap of the front bumper to a stop line
+STOP_DECEL = 2.0  # m/s^2: braking for a stop line starts when this is needed
 YELLOW_DECEL = 3.0  # stop at yellow when v^2 / (2 d) <= this, else go
-CURVE_DECEL = 2.0  # m/s^2 planned to slow before a curve
 PREVIEW = 80.0  # m of path ahead scanned for curves and obstacles
 LEAD_LATERAL = 1.8  # m: a vehicle this close to the path is in the ego's lane
+LEAD_ALIGN = 0.7  # ... and heading within ~45 degrees of the path
 HOLD_DECEL = 2.0
 
 
@@ -39,6 +40,19 @@ def idm(v: float, v0: float, gap: float | None, lead_v: float, s0: float) -> flo
     dv = v - lead_v
     s_star = s0 + max(0.0, v * IDM_HEADWAY + v * dv / (2.0 * math.sqrt(IDM_ACCEL * IDM_DECEL)))
     return IDM_ACCEL * (free - (s_star / max(gap, 0.1)) ** 2)
+
+
+def stop_accel(v: float, dist: float) -> float:
+    """Stop LINE_GAP short of a line ``dist`` ahead of the front bumper.
+
+    Brake at the constant deceleration v^2 / 2d that ends there, once it reaches
+    STOP_DECEL; hold when (nearly) stopped at the line. inf: no constraint yet.
+    """
+    d = dist - LINE_GAP
+    if d <= 0.0 or (v < 0.5 and d < 2.0):
+        return -HOLD_DECEL
+    need = v * v / (2.0 * d)
+    return -need if need >= STOP_DECEL else math.inf
 
 
 @dataclass(frozen=True)
@@ -67,6 +81,8 @@ def find_lead(scene: Scene, s_ego: float, agents: list[AgentState]) -> Lead | No
         gap = s[k] - spec.length / 2 - (s_ego + FRONT)
         if abs(lat[k]) > LEAD_LATERAL or s[k] <= s_ego or gap < -spec.length:
             continue
+        if math.cos(spec.yaw - scene.path.heading_at(s[k])) < LEAD_ALIGN:
+            continue  # crossing or oncoming traffic is not a lead to follow
         if best is None or gap < best.gap:
             best = Lead(gap=gap, speed=st.v, accel=st.a, index=i)
     return best
@@ -137,7 +153,7 @@ class Planner:
         if lead is not None:
             a = min(a, idm(v, sc.speed_limit, lead.gap, lead.speed, IDM_GAP))
         for line in self._stop_lines(t, s, v, agents):
-            a = min(a, idm(v, sc.speed_limit, line - (s + FRONT), 0.0, LINE_GAP))
+            a = min(a, stop_accel(v, line - (s + FRONT)))
         return min(a, self._curve_accel(s, v))
 
     def steering(self, state: State, s: float) -> float:

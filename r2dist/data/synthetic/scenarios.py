@@ -20,6 +20,7 @@ from r2dist.data.synthetic.planner import (
     IDM_DECEL,
     IDM_HEADWAY,
     LINE_GAP,
+    STOP_DECEL,
     pedestrian_on_crosswalk,
 )
 from r2dist.data.synthetic.sim import Trace
@@ -138,18 +139,19 @@ def accelerate_from_stop(rng: Rng) -> Scene:
 
 
 def red_light_stop(rng: Rng) -> Scene:
-    lim, lane = _limit(rng), _lane(rng)
+    lim, lane = _limit(rng, 12.0), _lane(rng)  # faster approaches stop after the horizon
+    phases: tuple[tuple[float, str], ...] = ((T_START, "red"),)
     if rng.random() < 0.2:  # already waiting at the line
-        v0, gap0 = 0.0, _u(rng, 1.0, 2.0)
+        v0, x_line = 0.0, FRONT + LINE_GAP + _u(rng, 0.0, 1.0)
     else:
-        v0 = _u(rng, 3.0, min(lim, 15.0))
-        gap0 = v0 * _u(rng, 2.0, 4.5) + 4.0
-    x_line = FRONT + gap0
+        # Cruise at v0, brake at STOP_DECEL from t_brake, at rest by 2.7 s.
+        v0 = lim * _u(rng, 0.9, 1.0)
+        t_brake = _u(rng, max(T_START + 0.5, -v0 / STOP_DECEL), 2.7 - v0 / STOP_DECEL)
+        x_line = FRONT + v0 * (t_brake - T_START) + v0 * v0 / (2 * STOP_DECEL) + LINE_GAP
+        if rng.random() < 0.3:  # turned yellow before braking; it stays yellow for the horizon
+            t_yellow = _u(rng, max(T_START + 0.3, t_brake - 2.0), min(t_brake, 0.0))
+            phases = ((T_START, "green"), (t_yellow, "yellow"))
     x_c = _intersection(x_line)
-    if rng.random() < 0.25 and v0 > 0:
-        phases = ((T_START, "green"), (_u(rng, -2.5, 0.0), "yellow"))
-    else:
-        phases = ((T_START, "red"),)
     agents = traffic.walkers(rng, 0.0, x_c)
     if rng.random() < 0.5:
         agents += traffic.queue(rng, x_line, _other(lane), 0.0, int(rng.integers(1, 3)))
@@ -175,7 +177,7 @@ def green_light_go(rng: Rng) -> Scene:
     if rng.random() < 0.6:  # waiting at red, turned green at t_g <= 0
         v0, gap0, t_g = 0.0, _u(rng, 1.0, 2.0), _u(rng, -1.2, 0.0)
         phases = ((T_START, "red"), (t_g, "green"))
-        starting = Motion(0.0, ((t_g + _u(rng, 0.0, 0.5) - 0.5, LEAD_START, lim),))
+        starting = Motion(0.0, ((min(t_g + _u(rng, 0.0, 0.5), 0.0), LEAD_START, lim),))
     else:  # approaching on green
         v0 = lim * _u(rng, 0.7, 1.0)
         gap0 = v0 * _u(rng, 4.6, 8.0)
@@ -310,7 +312,7 @@ def pedestrian_crossing(rng: Rng) -> Scene:
     walk = _u(rng, 1.0, 1.6)
     # Steps off the kerb at t_walk and is still in the road at t = 3 s.
     t_walk = _u(rng, max(T_START, 3.0 - (2 * ROAD_HALF - 0.2) / walk), -0.6 / walk)
-    # Beyond the IDM's desired gap once the pedestrian steps out: a calm stop.
+    # Far enough for a calm stop once the pedestrian steps out (beyond the IDM gap).
     margin = LINE_GAP + IDM_HEADWAY * v0 + v0 * v0 / (2 * math.sqrt(IDM_ACCEL * IDM_DECEL))
     x_cw = FRONT + v0 * (t_walk - T_START) + margin * _u(rng, 1.0, 1.8) + CROSSWALK_HALF
     agents = []

@@ -52,9 +52,14 @@ class State:
 
 def _limit_accel(state: State, a_cmd: float, dt: float, lim: Limits) -> float:
     a_target = min(max(a_cmd, -lim.max_decel), lim.max_accel)
-    # Braking harder than sqrt(2 J v) could not be released by the jerk limit
-    # before v reaches 0, so the car would stop with a jolt: ease off earlier.
-    a_target = max(a_target, -math.sqrt(2.0 * lim.max_jerk * state.v))
+    # Ease off braking in time to release it at the jerk limit before v reaches 0
+    # (else the car stops with a jolt): ramping |a| to 0 at J sheds
+    # a^2 / 2J + |a| dt / 2 of speed in discrete steps, which must stay below v
+    # (less two steps of slack for the ramp's last, partial step).
+    j = 0.9 * lim.max_jerk
+    half = 0.5 * j * dt
+    v_spare = max(state.v - 4.0 * half * dt, 0.0)
+    a_target = max(a_target, half - math.sqrt(half * half + 2.0 * j * v_spare))
     step = lim.max_jerk * dt
     return state.a + min(max(a_target - state.a, -step), step)
 

@@ -8,7 +8,6 @@ can surprise a model that sees the t = 0 scene (see docs/data.md).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from r2dist.data.synthetic.geometry import Path
@@ -129,7 +128,3 @@ def on_crosswalk(layout: Layout, x: float, y: float) -> bool:
     if layout.crosswalk_x is None:
         return False
     return abs(x - layout.crosswalk_x) <= CROSSWALK_HALF + 0.5 and abs(y) <= ROAD_HALF
-
-
-def heading_of(yaw: float) -> tuple[float, float]:
-    return math.cos(yaw), math.sin(yaw)

@@ -1,0 +1,210 @@
+"""The learner group: K ranks of DeepSpeed ZeRO-3, one Learner per rank, behind one proxy.
+
+The proxy has the Learner's methods. Every call goes to every rank with the
+whole batch (ids and token lists: a few kilobytes, put in the object store
+once per step); each rank trains on its own rows (``workers.distributed``).
+Per-row log-probabilities stay in the object store as per-rank shards
+(``ShardedRows``): the driver passes references from ``logprobs`` to
+``grpo_update`` and never holds the tensors.
+
+A rank that dies cannot be replaced (its ZeRO-3 shards die with it), so any
+failure stops the run with ``LearnerGroupError``; checkpoints are marked
+complete only after every rank has written, so the last complete one is intact.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import ray
+import torch
+from ray.exceptions import RayActorError, RayTaskError
+from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+from r2dist.config import Config
+from r2dist.runtime.actors import LearnerActor
+from r2dist.runtime.calls import CallFailed, gather
+
+
+class LearnerGroupError(RuntimeError):
+    """A learner rank died or failed: the run cannot go on."""
+
+
+class ShardedRows(Sequence):
+    """Per-row tensors held in the object store as one shard per rank, in row order.
+
+    Indexing or iterating fetches them (tests, a debugger); the learner group
+    passes the references to its ranks instead.
+    """
+
+    def __init__(self, refs: list[ray.ObjectRef]):
+        self.refs = refs
+        self._rows: list[torch.Tensor] | None = None
+
+    def _fetch(self) -> list[torch.Tensor]:
+        if self._rows is None:
+            self._rows = [row for part in ray.get(self.refs) for row in part]
+        return self._rows
+
+    def __len__(self) -> int:
+        return len(self._fetch())
+
+    def __getitem__(self, index):
+        return self._fetch()[index]
+
+
+class WeightsHandle:
+    """What ``LearnerGroup.weights()`` returns: a marker, not tensors.
+
+    Given to ``RolloutGroup.load_weights`` it runs the bucketed broadcast from
+    learner rank 0 to the rollout workers (the weights never pass through the
+    driver); ``materialize()`` gathers the consolidated weights to the driver.
+    The sync sends the weights the learner holds when it runs.
+    """
+
+    def __init__(self, learners: LearnerGroup):
+        self.learners = learners
+
+    def materialize(self) -> dict[str, torch.Tensor]:
+        return self.learners.full_weights()
+
+
+class LearnerGroup:
+    """K ``LearnerActor`` ranks in the run's placement group."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        stage: str,
+        policy_path: str | Path,
+        splits: Mapping[str, str | Path],
+        ref_path: str | Path | None,
+        placement,
+        bundles: Sequence[int],
+    ):
+        self.cfg = cfg
+        self.token = uuid.uuid4().hex  # identifies this group to the sync groups built on it
+        k = len(bundles)
+        actor = ray.remote(LearnerActor)
+        self.ranks = [
+            actor.options(
+                num_cpus=cfg.ray.num_cpus_per_learner,
+                num_gpus=cfg.ray.num_gpus_per_learner,
+                max_restarts=0,
+                scheduling_strategy=PlacementGroupSchedulingStrategy(
+                    placement, placement_group_bundle_index=b
+                ),
+            ).remote(rank, k)
+            for rank, b in enumerate(bundles)
+        ]
+        master = self._call_rank0("endpoint")
+        self._call("setup", cfg, stage, policy_path, dict(splits), ref_path, master)
+        self._plan: list | None = None
+        self._batch: tuple[object, ray.ObjectRef] | None = None
+
+    # ----------------------------------------------------------------- calls
+
+    def _fail(self, rank: int, exc: Exception) -> LearnerGroupError:
+        self.shutdown()  # the others may wait in a collective for the failed rank forever
+        what = "died" if isinstance(exc, RayActorError) else "failed"
+        cause = str(exc).strip().splitlines()[-1 if what == "failed" else 0]
+        return LearnerGroupError(
+            f"learner rank {rank} {what} ({type(exc).__name__}: {cause}); the run stops here. "
+            "Complete checkpoints under OUTPUT_DIR/checkpoints are intact: rerun the same "
+            "command (resume=auto) to continue from the last one."
+        )
+
+    def _wait(self, refs: list[ray.ObjectRef], first_rank: int = 0) -> list:
+        try:
+            return gather(refs)
+        except CallFailed as failed:
+            raise self._fail(first_rank + failed.index, failed.cause) from failed.cause
+
+    def _call(self, method: str, *args) -> list:
+        return self._wait([getattr(r, method).remote(*args) for r in self.ranks])
+
+    def _call_rank0(self, method: str, *args):
+        return self._wait([getattr(self.ranks[0], method).remote(*args)])[0]
+
+    def _batch_ref(self, batch) -> ray.ObjectRef:
+        """One object-store copy of the step's batch for logprobs, ref logprobs and update."""
+        if self._batch is None or self._batch[0] is not batch:
+            self._batch = (batch, ray.put(batch))
+        return self._batch[1]
+
+    # ----------------------------------------------------------------- the Learner's methods
+
+    def sft_step(self, split: str, ids: Sequence[str]) -> dict[str, float]:
+        return self._call("sft_step", split, list(ids))[0]
+
+    def logprobs(self, batch, reference: bool = False) -> ShardedRows:
+        ref = self._batch_ref(batch)
+        refs = [r.logprobs.remote(ref, reference) for r in self.ranks]
+        self._wait(refs)  # fail fast here, not later in grpo_update
+        return ShardedRows(refs)
+
+    def grpo_update(self, batch, old_logp, ref_logp, advantages) -> dict[str, float]:
+        args = [_as_refs(old_logp), _as_refs(ref_logp), ray.put(advantages)]
+        return self._call("grpo_update", self._batch_ref(batch), *args)[0]
+
+    def weights(self) -> WeightsHandle:
+        return WeightsHandle(self)
+
+    def full_weights(self) -> dict[str, torch.Tensor]:
+        """The consolidated weights in the driver (every rank gathers; rank 0 sends)."""
+        return self._call("weights")[0]
+
+    def export(self, path: Path) -> None:
+        self._call("export", path)
+
+    def save(self, path: Path) -> None:
+        self._call("save", path)
+
+    def load_state(self, path: Path) -> None:
+        self._call("load_state", path)
+
+    @property
+    def skipped_steps(self) -> int:
+        return self._call_rank0("skipped_steps")
+
+    # ----------------------------------------------------------------- weight sync (see RolloutGroup)
+
+    def sync_plan(self) -> list:
+        if self._plan is None:
+            self._plan = self._call_rank0("sync_plan", self.cfg.ray.sync_bucket_mb)
+        return self._plan
+
+    def sync_endpoint(self) -> tuple[str, int]:
+        return self._call_rank0("endpoint")
+
+    def join_sync(self, host: str, port: int, size: int) -> ray.ObjectRef:
+        return self.ranks[0].join_sync.remote(host, port, size, self.cfg.ray.sync_timeout_s)
+
+    def push_weights(self, version: int) -> list[ray.ObjectRef]:
+        plan = self.sync_plan()
+        return [r.push_weights.remote(plan, version) for r in self.ranks]
+
+    def wait_push(self, refs: list[ray.ObjectRef]) -> Exception | None:
+        """None, or rank 0's broadcast error (a receiver failed); any other failure raises."""
+        self._wait(refs[1:], first_rank=1)
+        try:
+            ray.get(refs[0])
+        except RayActorError as exc:
+            raise self._fail(0, exc) from exc
+        except RayTaskError as exc:
+            return exc
+        return None
+
+    def shutdown(self) -> None:
+        for r in self.ranks:
+            ray.kill(r)
+        self.ranks = []
+
+
+def _as_refs(rows):
+    """``ShardedRows`` travel as their per-rank references (resolved by the ranks)."""
+    if rows is None:  # no separate old-logprob pass (num_iterations 1)
+        return None
+    return rows.refs if isinstance(rows, ShardedRows) else list(rows)

@@ -1,0 +1,201 @@
+"""R rollout workers behind one proxy with the RolloutWorker's methods.
+
+``generate`` splits the prompts across the workers in order and concatenates
+their answers. Weights arrive by broadcast: given the learner group's
+``WeightsHandle``, ``load_weights`` builds (once per learner group and member
+set) a sync group of learner rank 0 plus the workers, and both sides run the
+bucketed broadcast; the tensors never pass through the driver.
+
+Versions: every worker holds a weight version; ``generate`` sends the version
+the controller last loaded, and a worker holding another (a restart, a failed
+sync) refuses, so a batch never mixes weights. A worker that dies is restarted
+by Ray (``ray.max_restarts``), re-synced from the learner, and its share of the
+call retried.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import ray
+from ray.exceptions import RayActorError
+from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+from r2dist.config import Config
+from r2dist.rollout.base import Generation, SamplingParams
+from r2dist.runtime.actors import RolloutActor, StaleWeightsError
+from r2dist.runtime.calls import RESTART_WAIT_S, gather, gather_each, wait_alive
+from r2dist.runtime.learner_group import WeightsHandle
+from r2dist.workers.distributed import shard
+
+SEED_STRIDE = 1_000_003  # worker i samples with seed + i * SEED_STRIDE; worker 0 as local mode
+DRAIN_S = 10.0  # after a failed broadcast, how long the other receivers get to finish
+
+
+class RolloutGroupError(RuntimeError):
+    """A rollout worker could not be brought back."""
+
+
+def _recoverable(exc: Exception) -> bool:
+    return isinstance(exc, RayActorError | StaleWeightsError)
+
+
+class RolloutGroup:
+    def __init__(
+        self,
+        cfg: Config,
+        model_path: str | Path,
+        splits: Mapping[str, str | Path],
+        placement,
+        bundles: Sequence[int],
+    ):
+        self.cfg = cfg
+        actor = ray.remote(RolloutActor)
+        self.actors = [
+            actor.options(
+                num_cpus=cfg.ray.num_cpus_per_rollout,
+                num_gpus=cfg.ray.num_gpus_per_rollout,
+                max_restarts=cfg.ray.max_restarts,
+                max_task_retries=0,
+                scheduling_strategy=PlacementGroupSchedulingStrategy(
+                    placement, placement_group_bundle_index=b
+                ),
+            ).remote(cfg, model_path, dict(splits))
+            for b in bundles
+        ]
+        gather([a.ping.remote() for a in self.actors])
+        self.version = 0
+        self._source: WeightsHandle | ray.ObjectRef | None = None  # what the last load sent
+        self._group_key: tuple | None = None
+
+    # ----------------------------------------------------------------- generation
+
+    def generate(
+        self, split: str, ids: Sequence[str], n: int, params: SamplingParams
+    ) -> list[list[Generation]]:
+        ids = list(ids)
+        r = len(self.actors)
+        chunks = {i: ids[shard(len(ids), i, r)] for i in range(r)}
+        chunks = {i: c for i, c in chunks.items() if c}
+        results: dict[int, list[list[Generation]]] = {}
+        for _ in range(self.cfg.ray.max_restarts + 1):
+            todo = [i for i in chunks if i not in results]
+            refs = [
+                self.actors[i].generate.remote(
+                    split,
+                    chunks[i],
+                    n,
+                    dataclasses.replace(params, seed=params.seed + i * SEED_STRIDE),
+                    self.version,
+                )
+                for i in todo
+            ]
+            done, failed = gather_each(refs)
+            results.update({todo[pos]: out for pos, out in done.items()})
+            if not failed:
+                return [group for i in sorted(chunks) for group in results[i]]
+            self._recover({todo[pos]: exc for pos, exc in failed.items()})
+        raise RolloutGroupError(
+            f"rollout workers {sorted(set(chunks) - set(results))} kept failing"
+        )
+
+    def _recover(self, failures: dict[int, Exception]) -> None:
+        """Wait for restarted workers and bring them to the current weights."""
+        for i, exc in failures.items():
+            if not _recoverable(exc):
+                raise exc
+            try:
+                wait_alive(self.actors[i], RESTART_WAIT_S)
+            except RayActorError as dead:
+                raise RolloutGroupError(
+                    f"rollout worker {i} died and cannot be restarted (ray.max_restarts="
+                    f"{self.cfg.ray.max_restarts}): {dead}"
+                ) from exc
+        if self.version > 0:
+            self._send(self.version, sorted(failures))
+
+    # ----------------------------------------------------------------- weights
+
+    def load_weights(self, weights, version: int) -> int:
+        """Bring every worker to ``version``: by broadcast from the learner group when
+        given its ``WeightsHandle``, else the mapping through the object store."""
+        self._source = weights if isinstance(weights, WeightsHandle) else ray.put(dict(weights))
+        self._send(version, list(range(len(self.actors))))
+        self.version = version
+        return version
+
+    def _send(self, version: int, members: list[int]) -> None:
+        for _ in range(self.cfg.ray.max_restarts + 1):
+            failures = (
+                self._broadcast(version, members)
+                if isinstance(self._source, WeightsHandle)
+                else self._put(version, members)
+            )
+            if not failures:
+                return
+            self._group_key = None  # rebuild the group around the restarted workers
+            for i in failures:
+                wait_alive(self.actors[i], RESTART_WAIT_S)
+            members = sorted(failures)
+        raise RolloutGroupError(f"weight sync {version} kept failing for rollout workers {members}")
+
+    def _put(self, version: int, members: list[int]) -> dict[int, Exception]:
+        refs = [self.actors[i].load_weights.remote(self._source, version) for i in members]
+        _, failed = gather_each(refs)
+        return self._failures(members, failed)
+
+    def _broadcast(self, version: int, members: list[int]) -> dict[int, Exception]:
+        learners = self._source.learners
+        self._join(learners, members)
+        pushes = learners.push_weights(version)
+        plan = learners.sync_plan()
+        pulls = [self.actors[i].pull_weights.remote(plan, version) for i in members]
+        push_error = learners.wait_push(pushes)
+        if push_error is not None:
+            # Rank 0 stopped sending: receivers still waiting would wait until the
+            # group's timeout. Restart the ones that do not finish soon.
+            _, pending = ray.wait(pulls, num_returns=len(pulls), timeout=DRAIN_S)
+            for ref in pending:
+                ray.kill(self.actors[members[pulls.index(ref)]], no_restart=False)
+        _, failed = gather_each(pulls)
+        failures = self._failures(members, failed)
+        if push_error is not None and not failures:
+            raise push_error
+        return failures
+
+    def _failures(self, members: list[int], failed: dict[int, Exception]) -> dict[int, Exception]:
+        out = {members[pos]: exc for pos, exc in failed.items()}
+        for exc in out.values():
+            if not isinstance(exc, RayActorError):
+                raise exc
+        return out
+
+    def _join(self, learners, members: list[int]) -> None:
+        key = (learners.token, tuple(members))
+        if self._group_key == key:
+            return
+        host, port = learners.sync_endpoint()
+        # A vLLM engine joins with each of its tensor-parallel GPU workers.
+        tp = self.cfg.rollout.tensor_parallel_size if self.cfg.rollout.engine == "vllm" else 1
+        size = 1 + len(members) * tp
+        timeout = self.cfg.ray.sync_timeout_s
+        refs = [learners.join_sync(host, port, size)]
+        refs += [
+            self.actors[i].join_sync.remote(host, port, 1 + m * tp, size, timeout)
+            for m, i in enumerate(members)
+        ]
+        gather(refs)
+        self._group_key = key
+
+    # ----------------------------------------------------------------- checks and teardown
+
+    def engine_weights(self, worker: int = 0) -> dict:
+        """Worker ``worker``'s engine weights in the driver (for checks)."""
+        return ray.get(self.actors[worker].engine_weights.remote())
+
+    def shutdown(self) -> None:
+        for a in self.actors:
+            ray.kill(a, no_restart=True)
+        self.actors = []

@@ -1,0 +1,144 @@
+"""The smoke recipe end to end through the real CLI: every stage, the files a
+user relies on, and kill-and-resume giving the same result as an uninterrupted run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parent.parent
+SMOKE_TIMEOUT_S = 600
+
+
+def launch_args(out: Path, cache: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable, "-m", "r2dist.launch", "recipe=smoke",
+        f"output_dir={out}", f"data.cache_dir={cache}", *extra,
+    ]
+
+
+def env() -> dict[str, str]:
+    e = dict(os.environ)
+    e.update(WANDB_MODE="offline", HF_HUB_OFFLINE="1", OMP_NUM_THREADS="2", PYTHONUNBUFFERED="1")
+    return e
+
+
+def run_smoke(out: Path, cache: Path, *extra: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        launch_args(out, cache, *extra), cwd=REPO, env=env(), capture_output=True, text=True,
+        timeout=SMOKE_TIMEOUT_S,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def run_until(out: Path, cache: Path, ready, *extra: str) -> None:
+    """Start a smoke run and SIGKILL it as soon as ``ready()`` holds."""
+    proc = subprocess.Popen(
+        launch_args(out, cache, *extra), cwd=REPO, env=env(),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    deadline = time.monotonic() + SMOKE_TIMEOUT_S
+    try:
+        while not ready():
+            assert proc.poll() is None, "the run ended before the kill point"
+            assert time.monotonic() < deadline, "kill point never reached"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def final_weights(out: Path) -> dict[str, torch.Tensor]:
+    return load_file(str(out / "models" / "grpo" / "model.safetensors"))
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("data_cache")
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory, cache) -> Path:
+    out = tmp_path_factory.mktemp("uninterrupted")
+    run_smoke(out, cache)
+    return out
+
+
+@pytest.fixture(scope="module")
+def four_step_run(tmp_path_factory, cache) -> Path:
+    """Uninterrupted, with 4 GRPO steps: checkpoints at steps 6 and 8 to kill between."""
+    out = tmp_path_factory.mktemp("uninterrupted4")
+    run_smoke(out, cache, "grpo.steps=4")
+    return out
+
+
+def test_smoke_writes_summary_metrics_checkpoints_and_wandb(reference_run: Path):
+    out = reference_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["stages"]) == {"base", "sft", "grpo"}
+    for metrics in summary["stages"].values():
+        assert set(metrics) >= {"stp3", "uniad", "autodrive_r2", "valid_rate", "reward"}
+        assert set(metrics["stp3"]) >= {"l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg"}
+        assert 0.0 <= metrics["valid_rate"] <= 1.0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    logged = set().union(*rows)
+    for key in (
+        "actor/pg_loss", "actor/kl", "actor/clipfrac", "actor/entropy", "actor/grad_norm", "actor/lr",
+        "reward/total/mean", "reward/format/mean", "reward/r_pos/mean", "reward/group_std/mean",
+        "reward/frac_zero_std", "response_length/mean", "response_length/clip_ratio",
+        "timing_s/rollout", "timing_s/reward", "timing_s/ref", "timing_s/update", "timing_s/sync",
+        "timing_s/step", "perf/tokens_per_s", "eval/valid_rate", "sft/loss",
+    ):
+        assert key in logged, key
+    assert (out / "config.yaml").exists()
+    assert list((out / "wandb").glob("offline-run-*"))
+    assert list((out / "media").rglob("*.png"))
+    # Checkpoints and stage exports are HF directories that from_pretrained reloads.
+    from transformers import AutoModelForImageTextToText
+
+    checkpoints = sorted((out / "checkpoints").glob("step_*"))
+    assert checkpoints and all((c / "COMPLETE").exists() for c in checkpoints)
+    model = AutoModelForImageTextToText.from_pretrained(str(out / "models" / "grpo"))
+    assert sum(p.numel() for p in model.parameters()) > 0
+
+
+def test_rerun_with_resume_auto_does_nothing_more(reference_run: Path, cache: Path):
+    before = (reference_run / "metrics.jsonl").read_text()
+    run_smoke(reference_run, cache)
+    assert (reference_run / "metrics.jsonl").read_text() == before
+
+
+@pytest.mark.parametrize(
+    "kill_point",
+    ["mid_grpo", "sft_boundary"],
+)
+def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, cache, four_step_run, kill_point):
+    out = tmp_path / "run"
+
+    def ready() -> bool:
+        if kill_point == "mid_grpo":  # sft (4 steps) + 2 grpo steps: the grpo checkpoint at step 6
+            return (out / "checkpoints" / "step_6" / "COMPLETE").exists()
+        state = out / "run_state.json"
+        return state.exists() and "sft" in json.loads(state.read_text())["done"]
+
+    run_until(out, cache, ready, "grpo.steps=4")
+    run_smoke(out, cache, "grpo.steps=4", "resume=auto")
+    resumed = json.loads((out / "summary.json").read_text())
+    expected = json.loads((four_step_run / "summary.json").read_text())
+    assert resumed == expected
+    a, b = final_weights(out), final_weights(four_step_run)
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
