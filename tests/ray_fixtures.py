@@ -32,7 +32,8 @@ def write_dataset(out: Path, n: int, seed: int = 0) -> Path:
                 EgoState(t, v * t, 0.0, 0.0, v, (0.0, 0.0), 0.0) for t in (-1.0, -0.5, 0.0)
             )
             future = np.array([[v * 0.5 * (k + 1), 0.1 * k] for k in range(6)])
-            sample = Sample(f"s{i}", "", history, future, tuple(() for _ in range(6)), None, {"source": "test", "scenario": "straight"})
+            meta = {"source": "test", "scenario": "straight"}
+            sample = Sample(f"s{i}", "", history, future, tuple(() for _ in range(6)), None, meta)
             pixels = rng.integers(0, 255, (56, 56, 3), dtype=np.uint8)
             writer.add(sample, Image.fromarray(pixels))
     return out
@@ -62,6 +63,9 @@ def build_world(root: Path, n: int = 6) -> tuple[dict[str, Path], Path]:
     d = cfg.data
     corpus = []
     for s in load_dataset(data).samples:
-        corpus += [build_prompt_text(s, d.prompt_style, d.decimals), sft_response(s, d.cot_style, d.decimals)]
+        corpus += [
+            build_prompt_text(s, d.prompt_style, d.decimals),
+            sft_response(s, d.cot_style, d.decimals),
+        ]
     model = build_tiny(cfg.model, corpus, root / "model", seed=0)
     return {"train": data, "eval": data}, model

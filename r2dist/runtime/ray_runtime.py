@@ -51,7 +51,10 @@ class RayRuntime:
         self.layout = layout(cfg)
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
-            ray.init(address=cfg.ray.address, log_to_driver=True)
+            # A private cluster (address=local) lives for this run only: no dashboard,
+            # whose processes would take CPU from the workers on a small machine.
+            private = cfg.ray.address == "local"
+            ray.init(address=cfg.ray.address, include_dashboard=False if private else None)
         self.placement = _reserve(self.layout, cfg.ray.placement_timeout_s)
         self._rollout: RolloutGroup | None = None
         self._learner: LearnerGroup | None = None
