@@ -119,7 +119,8 @@ class Tracker:
             folder.mkdir(parents=True, exist_ok=True)
             path = folder / f"step_{int(step):06d}_{index}.png"
             if hasattr(item, "savefig"):
-                item.savefig(path, dpi=100, bbox_inches="tight")
+                # A fixed canvas: wandb warns when the images of one key differ in size.
+                item.savefig(path, dpi=100)
             else:
                 item.save(path)
             paths.append(path)

@@ -47,6 +47,7 @@ def log_bev_plots(ctx: RunContext, samples, result, step: int) -> None:
         fig, ax = plt.subplots(figsize=(4, 4))
         l2 = f"{sum(row['l2']) / len(row['l2']):.2f} m" if row["valid"] else "invalid"
         plot_bev(sample, prediction, ax, collision=row.get("collision"), title=f"{sample.id}: mean L2 {l2}")
+        fig.tight_layout()
         figures.append(fig)
     ctx.tracker.log_images(keys.BEV_PLOTS, figures, step)
     for fig in figures:
