@@ -123,7 +123,10 @@ def test_smoke_extends_local() -> None:
     local, smoke = load_config("local"), load_config("smoke")
     assert (smoke.sft.steps, smoke.grpo.steps, smoke.eval.num_samples) == (4, 2, 8)
     assert smoke.data.prompt_style == local.data.prompt_style == "brief"
-    assert smoke.rollout == local.rollout
+    # Inherited where smoke says nothing; its own shorter rollouts where it does.
+    assert smoke.rollout.temperature == local.rollout.temperature
+    assert (smoke.rollout.group_size, smoke.rollout.max_new_tokens) == (4, 48)
+    assert (smoke.learner.backend, local.learner.backend) == ("deepspeed", "torch")
 
 
 def test_choices_table_names_real_keys_and_admits_the_defaults() -> None:

@@ -200,10 +200,14 @@ class DeepSpeedTrainEngine:
         return float(norm) if norm is not None else float("nan")
 
     def skip_step(self) -> None:
-        """Drop this step's gradients and move DeepSpeed to the next accumulation boundary."""
+        """Drop this step's gradients; the schedule advances as if it had run.
+
+        ``engine.zero_grad`` only clears ``param.grad``: the ZeRO optimizer's own
+        zero_grad also restarts its accumulation window, so gradients already
+        reduced into its partitions are overwritten, not added to, next time.
+        """
         self.engine.zero_grad()
-        gas = self.spec.micro_steps_per_step
-        self.engine.micro_steps = -(-self.engine.micro_steps // gas) * gas
+        self.engine.optimizer.zero_grad(set_to_none=True)
         self.scheduler.step()
 
     def current_lr(self) -> float:
