@@ -94,11 +94,3 @@ def sequence_batch(
         torch.cat([p.image_grid_thw for p in prompts]),
     )
 
-
-def response_slices(batch: SequenceBatch) -> list[slice]:
-    """Per row, the slice of the [L-1] target axis holding its response tokens."""
-    out = []
-    for row in batch.target_mask:
-        idx = torch.nonzero(row).flatten()
-        out.append(slice(int(idx[0]), int(idx[-1]) + 1) if len(idx) else slice(0, 0))
-    return out
