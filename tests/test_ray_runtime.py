@@ -21,7 +21,7 @@ from r2dist.rollout.base import SamplingParams
 from r2dist.runtime.actors import StaleWeightsError
 from r2dist.runtime.learner_group import LearnerGroupError
 from r2dist.runtime.ray_runtime import RayRuntime
-from r2dist.runtime.reward_pool import FAILED_CHUNKS
+from r2dist.tracking.keys import REWARD_FAILED_CHUNKS as FAILED_CHUNKS
 from r2dist.workers.learner import GRPOBatch
 
 IDS = ["s0", "s1", "s2", "s3", "s4"]

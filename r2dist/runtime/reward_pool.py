@@ -26,11 +26,11 @@ from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.physics import accuracy_floor
 from r2dist.runtime.actors import RewardActor
 from r2dist.runtime.calls import RESTART_WAIT_S, gather, wait_alive
+from r2dist.tracking import keys
 from r2dist.workers.distributed import shard
 
 log = logging.getLogger(__name__)
 
-FAILED_CHUNKS = "reward/failed_chunks"  # chunks scored with the floor so far
 
 
 def floor_batch(n: int, cfg: RewardConfig) -> RewardBatch:
@@ -56,7 +56,7 @@ class RewardPool:
         self._restarting: set[int] = set()  # actors killed after a timeout
 
     def metrics(self) -> dict[str, float]:
-        return {FAILED_CHUNKS: float(self.failed_chunks)}
+        return {keys.REWARD_FAILED_CHUNKS: float(self.failed_chunks)}
 
     def score(self, split: str, ids: Sequence[str], responses: Sequence[str]) -> RewardBatch:
         ids, responses = list(ids), list(responses)

@@ -28,6 +28,7 @@ SFT_LR = "sft/lr"
 REWARD_TERMS = ("total", "format", "r_acc", "r_pos", "r_ste", "r_vel", "r_tem")
 REWARD_GROUP_STD = "reward/group_std/mean"  # mean over groups of the std of r within a group
 REWARD_FRAC_ZERO_STD = "reward/frac_zero_std"  # groups whose rewards are all equal (no signal)
+REWARD_FAILED_CHUNKS = "reward/failed_chunks"  # reward calls that timed out or raised, so far
 
 RESPONSE_LENGTH_MEAN = "response_length/mean"
 RESPONSE_LENGTH_MAX = "response_length/max"

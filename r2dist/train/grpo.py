@@ -45,7 +45,7 @@ def grpo_step(ctx: RunContext, workers, step: int) -> tuple[dict[str, float], li
         with timer("sync"):
             rollout.load_weights(learner.weights(), version=step + 1)
     metrics = step_metrics(cfg, stats, scores, rewards, responses, timer, learner.skipped_steps)
-    metrics.update(getattr(reward, "metrics", dict)())  # runtime=ray: reward/failed_chunks
+    metrics.update(reward.metrics())
     return metrics, list(zip(row_ids, responses, scores.rows(), strict=True))
 
 

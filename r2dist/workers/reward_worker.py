@@ -7,6 +7,7 @@ from pathlib import Path
 
 from r2dist.config import Config
 from r2dist.rewards.registry import load_reward_fn
+from r2dist.tracking import keys
 from r2dist.workers.sample_store import SampleStore
 
 
@@ -20,3 +21,7 @@ class RewardWorker:
     def score(self, split: str, ids: Sequence[str], responses: Sequence[str]):
         """A RewardBatch for ``responses[i]`` answering sample ``ids[i]``."""
         return self.reward_fn(list(responses), self.store.samples(split, ids))
+
+    def metrics(self) -> dict[str, float]:
+        """Counters for the step's log: in-process scoring never fails a chunk."""
+        return {keys.REWARD_FAILED_CHUNKS: 0.0}

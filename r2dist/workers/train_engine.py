@@ -139,21 +139,23 @@ def deepspeed_config(spec: OptimSpec, zero_stage: int, bf16: bool, offload: bool
 
 
 def ensure_single_process_group() -> None:
-    """A world of one rank for DeepSpeed when no launcher set one up."""
-    os.environ.setdefault("DS_ACCELERATOR", "cpu" if not torch.cuda.is_available() else "cuda")
-    for key, value in (
-        ("MASTER_ADDR", "127.0.0.1"),
-        ("RANK", "0"),
-        ("LOCAL_RANK", "0"),
-        ("WORLD_SIZE", "1"),
-    ):
-        os.environ.setdefault(key, value)
-    if "MASTER_PORT" not in os.environ:
-        import socket
+    """A world of one rank for DeepSpeed unless a launcher set up a larger one.
 
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            os.environ["MASTER_PORT"] = str(s.getsockname()[1])
+    A world of one always takes a fresh port: inherited MASTER_* variables may
+    come from a parent process that is itself a rank and still holds its port
+    (a training run launched from a test, a tool or a notebook that trained).
+    """
+    os.environ.setdefault("DS_ACCELERATOR", "cpu" if not torch.cuda.is_available() else "cuda")
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        return
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK="0", LOCAL_RANK="0", WORLD_SIZE="1"
+    )
 
 
 class DeepSpeedTrainEngine:
