@@ -26,6 +26,10 @@ class GenerationInputs:
     def as_kwargs(self) -> dict[str, torch.Tensor]:
         return dict(vars(self))
 
+    def to(self, device: torch.device) -> GenerationInputs:
+        """The same inputs on ``device`` (the engine's model's device)."""
+        return GenerationInputs(**{k: v.to(device) for k, v in vars(self).items()})
+
 
 @dataclass
 class SequenceBatch:
@@ -45,6 +49,11 @@ class SequenceBatch:
     @property
     def num_rows(self) -> int:
         return self.input_ids.shape[0]
+
+    def to(self, device: torch.device) -> SequenceBatch:
+        """The same batch on ``device``: a model never moves its inputs itself
+        (DeepSpeed's ``forward`` does not either)."""
+        return SequenceBatch(**{k: v.to(device) for k, v in vars(self).items()})
 
     def model_kwargs(self) -> dict[str, torch.Tensor]:
         return {
@@ -71,9 +80,15 @@ def generation_inputs(prompts: Sequence[EncodedPrompt], pad_id: int) -> Generati
 
 
 def sequence_batch(
-    prompts: Sequence[EncodedPrompt], responses: Sequence[Sequence[int]], pad_id: int
+    prompts: Sequence[EncodedPrompt],
+    responses: Sequence[Sequence[int]],
+    pad_id: int,
+    device: torch.device | None = None,
 ) -> SequenceBatch:
-    """Concatenate each prompt with its response; only response tokens are targets."""
+    """Concatenate each prompt with its response; only response tokens are targets.
+
+    Built on the CPU, returned on ``device`` (default: left on the CPU).
+    """
     if len(prompts) != len(responses):
         raise ValueError(f"{len(prompts)} prompts but {len(responses)} responses")
     lengths = [len(p.input_ids) + len(r) for p, r in zip(prompts, responses, strict=True)]
@@ -86,11 +101,12 @@ def sequence_batch(
         ids[row, : lengths[row]] = torch.tensor(list(p.input_ids) + list(r))
         mask[row, : lengths[row]] = 1
         target[row, n_prompt - 1 : lengths[row] - 1] = True
-    return SequenceBatch(
+    batch = SequenceBatch(
         ids,
         mask,
         target,
         torch.cat([p.pixel_values for p in prompts]),
         torch.cat([p.image_grid_thw for p in prompts]),
     )
+    return batch if device is None else batch.to(device)
 

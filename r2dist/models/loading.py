@@ -92,6 +92,16 @@ def load_processor(path: str | Path, model_cfg: ModelConfig) -> VisionTextProces
     return processor
 
 
+def worker_device() -> torch.device:
+    """The device a worker process computes on: its (first visible) GPU, else the CPU.
+
+    Ray gives each GPU actor only its own GPU(s), so the current device is the right one.
+    """
+    if torch.cuda.is_available():
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
 def load_model(path: str | Path, model_cfg: ModelConfig) -> PreTrainedModel:
     """An HF id or directory; the same call for the tiny and the real models."""
     model = AutoModelForImageTextToText.from_pretrained(

@@ -40,7 +40,7 @@ class HFRolloutEngine:
         self, rows: Sequence[EncodedPrompt], params: SamplingParams
     ) -> list[Generation]:
         proc = self.processor
-        inputs = generation_inputs(rows, proc.pad_token_id)
+        inputs = generation_inputs(rows, proc.pad_token_id).to(self.model.device)
         sampling = (
             {"do_sample": False}
             if params.greedy

@@ -109,7 +109,14 @@ class Learner:
             self.reference = load_model(ref_path, cfg.model).eval().requires_grad_(False)
             if self._zero3 is not None:
                 self.reference = sharded_reference(self.reference, ds_config)
+            else:
+                self.reference.to(self.device)
         self.skipped_steps = 0
+
+    @property
+    def device(self) -> torch.device:
+        """Where the policy lives; every tensor the learner builds is put there."""
+        return self.engine.device
 
     # ----------------------------------------------------------------- SFT
 
@@ -124,7 +131,7 @@ class Learner:
         for rows in micro_slices(len(ids), micro_size, self.rank, self.world_size):
             rows, keep = rows_or_dummy(rows)
             prompts = self.store.encode(split, ids[rows])
-            micro = sequence_batch(prompts, responses[rows], self.pad_id)
+            micro = sequence_batch(prompts, responses[rows], self.pad_id, self.device)
             logits = self.engine(**micro.model_kwargs()).logits
             loss = sft_loss(logits, _labels(micro), global_num_tokens=total_tokens) * keep
             if not all_finite(loss, self.world_size):
@@ -151,10 +158,11 @@ class Learner:
         for rows in micro_slices(len(batch.ids), micro_size, self.rank, self.world_size):
             rows, keep = rows_or_dummy(rows)
             prompts = self.store.encode(batch.split, batch.ids[rows])
-            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id)
+            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
             logp = _target_logprobs(model(**micro.model_kwargs()).logits, micro)
             if keep:
-                out.extend(logp[i][micro.target_mask[i]].clone() for i in range(micro.num_rows))
+                # To the CPU: per-row log-probs travel between workers (Ray's object store).
+                out.extend(logp[i][micro.target_mask[i]].cpu() for i in range(micro.num_rows))
         return out
 
     def grpo_update(
@@ -173,6 +181,7 @@ class Learner:
         """
         n = len(batch.ids)
         num_tokens = sum(len(r) for r in batch.response_ids)
+        advantages = advantages.to(self.device)
         stats: dict[str, float] = {}
         micro_size = self.cfg.grpo.micro_batch_size
         for _ in range(self.cfg.algorithm.num_iterations):
@@ -180,7 +189,7 @@ class Learner:
             for rows in micro_slices(n, micro_size, self.rank, self.world_size):
                 rows, keep = rows_or_dummy(rows)
                 prompts = self.store.encode(batch.split, batch.ids[rows])
-                micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id)
+                micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
                 mask = micro.target_mask
                 logits = self.engine(**micro.model_kwargs()).logits
                 logp = _target_logprobs(logits, micro)
@@ -250,7 +259,7 @@ class Learner:
 def _labels(batch: SequenceBatch) -> torch.Tensor:
     """[N, L] labels with -100 everywhere but response tokens (sft_loss shifts them)."""
     labels = torch.full_like(batch.input_ids, -100)
-    labels[:, 1:][batch.target_mask] = batch.input_ids[:, 1:][batch.target_mask]
+    labels[:, 1:] = torch.where(batch.target_mask, batch.input_ids[:, 1:], -100)
     return labels
 
 
@@ -260,7 +269,8 @@ def _target_logprobs(logits: torch.Tensor, batch: SequenceBatch) -> torch.Tensor
 
 
 def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:
-    """Place per-response token values back into the [N, L-1] target layout."""
-    out = torch.zeros(mask.shape, dtype=torch.float32)
-    out[mask] = torch.cat(list(values)).float()
+    """Place per-response token values back into the [N, L-1] target layout (on the
+    mask's device: the learner's)."""
+    out = torch.zeros(mask.shape, dtype=torch.float32, device=mask.device)
+    out[mask] = torch.cat(list(values)).to(mask.device, torch.float32)
     return out

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from r2dist.config import Config
-from r2dist.models.loading import load_model, load_processor
+from r2dist.models.loading import load_model, load_processor, worker_device
 from r2dist.rollout.base import Generation, RolloutEngine, SamplingParams
 from r2dist.workers.sample_store import SampleStore
 
@@ -21,7 +21,7 @@ def build_engine(cfg: Config, model_path: str | Path, store: SampleStore) -> Rol
         return VLLMRolloutEngine(cfg, model_path, store.processor)
     from r2dist.rollout.hf_engine import HFRolloutEngine
 
-    return HFRolloutEngine(load_model(model_path, cfg.model), store.processor)
+    return HFRolloutEngine(load_model(model_path, cfg.model).to(worker_device()), store.processor)
 
 
 class RolloutWorker:

@@ -17,6 +17,8 @@ from typing import Protocol
 import torch
 from transformers import PreTrainedModel
 
+from r2dist.models.loading import worker_device
+
 
 @dataclass(frozen=True)
 class OptimSpec:
@@ -51,6 +53,9 @@ def lr_factor(spec: OptimSpec, step: int) -> float:
 class TrainEngine(Protocol):
     model: PreTrainedModel
 
+    @property
+    def device(self) -> torch.device: ...
+
     def __call__(self, **kwargs): ...
     def backward(self, loss: torch.Tensor) -> None: ...
     def step(self) -> float: ...
@@ -65,7 +70,7 @@ class TorchTrainEngine:
     """AdamW + LambdaLR + clipping in one process."""
 
     def __init__(self, model: PreTrainedModel, spec: OptimSpec):
-        self.model = model.train()
+        self.model = model.to(worker_device()).train()
         self.spec = spec
         self.optimizer = torch.optim.AdamW(
             [p for p in model.parameters() if p.requires_grad],
@@ -75,6 +80,10 @@ class TorchTrainEngine:
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: lr_factor(spec, s)
         )
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
 
     def __call__(self, **kwargs):
         return self.model(**kwargs)
@@ -189,6 +198,10 @@ class DeepSpeedTrainEngine:
         )
         self.model = self.engine.module
         self.zero_stage = zero_stage
+
+    @property
+    def device(self) -> torch.device:
+        return self.engine.device
 
     def __call__(self, **kwargs):
         return self.engine(**kwargs)
