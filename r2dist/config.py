@@ -231,6 +231,9 @@ class Config:
     # auto: continue the run in output_dir if there is one; none: start afresh
     # (deletes that run's files); or a PATH to a checkpoint directory.
     resume: str = "auto"
+    # Run a GPU recipe's layout on CPUs (see r2dist.rehearsal): the tiny model, the HF
+    # engine, gloo, logical GPUs on a private Ray cluster, two steps per stage.
+    rehearsal: bool = False
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     rollout: RolloutConfig = field(default_factory=RolloutConfig)

@@ -5,6 +5,11 @@ A recipe lists only what it changes from the defaults in ``Config``; it may
 come last. Every value is checked as it is applied, leaf by leaf, so an error
 names the exact key and the file (or override) that set it; a typo gets a
 close-match suggestion instead of being silently ignored.
+
+Local paths come out absolute (``absolute_paths``): the driver resolves them
+once against its working directory, so actors on other nodes (or in another
+working directory, as under ``ray job submit``) read the same files, and
+``config.yaml`` records where the run really wrote.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 import r2dist
+from r2dist.rehearsal import REHEARSAL_LAYER
 from r2dist.config import Config
 
 RECIPES_ENV = "R2DIST_RECIPES"
@@ -76,7 +82,10 @@ def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
     """Resolve ``recipe`` (a name or a YAML path), its ``extends`` chain and ``overrides``."""
     cfg = OmegaConf.structured(Config)
     origin: dict[str, str] = {}
-    for source, layer in [*_recipe_chain(recipe), *_override_layers(overrides)]:
+    chain, given = _recipe_chain(recipe), list(_override_layers(overrides))
+    if _asks_rehearsal([*chain, *given]):
+        chain.append(("the rehearsal layer (r2dist/rehearsal.py)", REHEARSAL_LAYER))
+    for source, layer in [*chain, *given]:
         for key, value in _leaves(layer, Config, "", source):
             _apply(cfg, key, value, source)
             origin[key] = source
@@ -88,7 +97,59 @@ def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
         raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
     assert isinstance(result, Config)
     _check_choices(result, origin)
-    return result
+    return absolute_paths(result)
+
+
+def _asks_rehearsal(layers: Sequence[tuple[str, dict[str, Any]]]) -> bool:
+    """Whether the last layer that sets ``rehearsal`` sets it true."""
+    values = [layer["rehearsal"] for _, layer in layers if "rehearsal" in layer]
+    return bool(values) and values[-1] is True
+
+
+RESUME_WORDS = ("auto", "none")  # resume values that are not a path
+
+
+def _absolute(path: str, cwd: Path) -> str:
+    """``path`` with ``~`` expanded, joined to ``cwd`` and normalised; empty stays empty.
+
+    ``abspath`` rather than ``resolve``: a symlink such as ``/shared`` keeps its name,
+    which other nodes may mount at a different real path.
+    """
+    if not path:
+        return path
+    return os.path.normpath(os.path.join(cwd, os.path.expanduser(path)))
+
+
+def _is_local_model(name: str, cwd: Path) -> bool:
+    """A model path rather than a hub id: it exists here or is spelled as a path.
+
+    ``Qwen/Qwen2.5-VL-7B-Instruct`` stays a hub id unless such a directory exists
+    here (where HF would load it too); ``tiny`` is the built-in random model.
+    """
+    if not name or name == "tiny":
+        return False
+    return name.startswith((".", "/", "~")) or (cwd / os.path.expanduser(name)).exists()
+
+
+def absolute_paths(cfg: Config, cwd: str | Path | None = None) -> Config:
+    """A copy of ``cfg`` whose local paths are absolute (relative ones are taken from ``cwd``)."""
+    base = Path.cwd() if cwd is None else Path(cwd)
+    out = dataclasses.replace(
+        cfg,
+        output_dir=_absolute(cfg.output_dir, base),
+        data=dataclasses.replace(
+            cfg.data,
+            train_path=_absolute(cfg.data.train_path, base),
+            eval_path=_absolute(cfg.data.eval_path, base),
+            cache_dir=_absolute(cfg.data.cache_dir, base),
+        ),
+    )
+    if cfg.resume not in RESUME_WORDS:
+        out.resume = _absolute(cfg.resume, base)
+    if _is_local_model(cfg.model.name_or_path, base):
+        name = _absolute(cfg.model.name_or_path, base)
+        out.model = dataclasses.replace(cfg.model, name_or_path=name)
+    return out
 
 
 def config_to_dict(cfg: Config) -> dict[str, Any]:

@@ -1,15 +1,23 @@
 # Stage 2 of the paper (SPEC §3): GRPO with the physics-grounded reward, the
 # paper's hyperparameters (and those of the authors' released run script),
 # 8 GPUs under Ray: vLLM rollout, DeepSpeed ZeRO-3 learner.
-#   python -m r2dist.launch recipe=grpo_7b model.name_or_path=outputs/sft_7b/checkpoints/step_375
+# First sft_7b (it writes outputs/sft_7b/models/sft), then this recipe starts there:
+#   python -m r2dist.launch recipe=sft_7b
+#   python -m r2dist.launch recipe=grpo_7b
+# An SFT run elsewhere (another output_dir, a cluster's shared volume):
+#   python -m r2dist.launch recipe=grpo_7b model.name_or_path=/data/outputs/sft_7b/models/sft output_dir=/data/outputs/grpo_7b
+# Relative paths are taken from the launching directory and recorded absolute
+# in OUTPUT_DIR/config.yaml; on a cluster give paths on the shared volume
+# (cluster/README.md).
 output_dir: outputs/grpo_7b
 runtime: ray
 stages: [grpo]
 model:
-  # The paper starts GRPO from the stage-1 SFT model (also the frozen KL
-  # reference): in practice pass the sft_7b output path, as above. The base
-  # model id here is what the "RL without SFT" ablation uses.
-  name_or_path: Qwen/Qwen2.5-VL-7B-Instruct
+  # The paper starts GRPO from the stage-1 SFT model, which is also the frozen
+  # KL reference: where sft_7b writes its final model by default
+  # (OUTPUT_DIR/models/sft). The "RL without SFT" ablation (bottom) passes the
+  # base model id instead.
+  name_or_path: ./outputs/sft_7b/models/sft
   dtype: bfloat16
   max_pixels: 401408
   gradient_checkpointing: true  # ours: memory
@@ -31,6 +39,7 @@ rollout:
   sleep_when_idle: true  # ours: free vLLM memory while the learner trains
 reward:
   transform: inv  # r_acc = 1 / (1 + P), see SPEC §4
+  num_workers: 8  # ours: the batch's 48 answers scored in parallel, 6 per CPU actor
 algorithm:
   advantage_std: sample
   kl_estimator: k3
@@ -56,6 +65,7 @@ ray:
   colocate: true  # ours: rollout and learner share the 8 GPUs
   num_gpus_per_learner: 0.5
   num_gpus_per_rollout: 0.5
+  num_cpus_per_reward: 1.0  # one core per reward actor (8 of the GPU node's CPUs)
 eval:
   max_new_tokens: 4096  # evaluation decodes greedily
 checkpoint:

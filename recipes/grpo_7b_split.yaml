@@ -1,7 +1,8 @@
 # grpo_7b with learner and rollout on separate GPUs of one 8-GPU node:
 # 4 DeepSpeed ZeRO-3 learner ranks + 4 vLLM engines (1 GPU each), weights
 # broadcast over NCCL after each update (docs/gpu.md has the memory budget).
-#   python -m r2dist.launch recipe=grpo_7b_split model.name_or_path=outputs/sft_7b/checkpoints/step_375
+# Like grpo_7b it starts from sft_7b's model (outputs/sft_7b/models/sft):
+#   python -m r2dist.launch recipe=grpo_7b_split
 extends: grpo_7b
 output_dir: outputs/grpo_7b_split
 rollout:

@@ -1,6 +1,9 @@
 # Stage 1 of the paper (SPEC §2): SFT of Qwen2.5-VL-7B-Instruct on the
 # four-step CoT dataset (nuScenesR²-6K), 8 GPUs under Ray, DeepSpeed ZeRO-3.
 #   python -m r2dist.launch recipe=sft_7b data.train_path=PATH data.eval_path=PATH
+# It writes the final model to OUTPUT_DIR/models/sft (outputs/sft_7b/models/sft),
+# where grpo_7b starts by default. With eval.enabled=false (no vLLM engines at
+# all), score the model's answers afterwards with tools/evaluate.py.
 # The paper gives no SFT hyperparameters: those under `sft:` are ours (a common
 # recipe for full fine-tuning of Qwen2.5-VL: lr 1e-5, cosine, ~2 epochs).
 output_dir: outputs/sft_7b
@@ -33,8 +36,25 @@ learner:
   backend: deepspeed
   zero_stage: 3
   num_ranks: 8
+# The run evaluates the base model and the SFT model (eval.enabled) with vLLM:
+# one engine per GPU beside a learner rank, as in grpo_7b. The HF engine would
+# decode 7B answers of up to 4k tokens on CPU. An engine only generates during
+# the evaluations and sleeps while the learner trains; the post-SFT evaluation
+# loads the exported model (OUTPUT_DIR/models/sft) from disk, so no weight sync
+# is involved.
+rollout:
+  engine: vllm
+  num_workers: 8
+  tensor_parallel_size: 1
+  gpu_memory_utilization: 0.4  # beside the SFT learner's resident ZeRO-3 state (docs/gpu.md)
+  max_new_tokens: 4096  # the engine's context is the prompt budget + this: >= eval.max_new_tokens
+  sleep_when_idle: true  # the base-eval engines hold ~1 GiB each while SFT trains
 ray:
-  num_gpus_per_learner: 1.0
+  colocate: true  # learner rank i and engine i share GPU i
+  num_gpus_per_learner: 0.5
+  num_gpus_per_rollout: 0.5
+eval:
+  max_new_tokens: 4096  # greedy decoding, as grpo_7b
 checkpoint:
   every_n_steps: 125
   keep_last: 2

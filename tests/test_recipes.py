@@ -20,6 +20,7 @@ from r2dist.config import Config
 from r2dist.recipes import (
     CHOICES,
     RecipeError,
+    absolute_paths,
     available_recipes,
     config_to_dict,
     load_config,
@@ -111,9 +112,14 @@ def test_paper_hyperparameters_of_grpo_7b() -> None:
 
 
 def test_3b_recipes_change_only_the_model_and_output() -> None:
+    # sft_3b trains the 3B base model; grpo_3b starts from what sft_3b writes.
+    starts = {
+        "sft": "Qwen/Qwen2.5-VL-3B-Instruct",
+        "grpo": str(Path(load_config("sft_3b").output_dir) / "models" / "sft"),
+    }
     for stage in ("sft", "grpo"):
         big, small = config_to_dict(load_config(f"{stage}_7b")), load_config(f"{stage}_3b")
-        assert small.model.name_or_path == "Qwen/Qwen2.5-VL-3B-Instruct"
+        assert small.model.name_or_path == starts[stage]
         small_dict = config_to_dict(small)
         changed = {k for k in big if big[k] != small_dict[k]}
         assert changed == {"model", "output_dir"}
@@ -144,7 +150,9 @@ def test_choices_table_names_real_keys_and_admits_the_defaults() -> None:
 
 def test_empty_recipe_gives_the_schema_defaults(recipe_dir: Path) -> None:
     _write(recipe_dir / "empty.yaml", "")
-    assert load_config("empty") == Config()
+    # The defaults, with their local paths (output_dir, data.cache_dir) made absolute.
+    assert load_config("empty") == absolute_paths(Config())
+    assert load_config("empty").output_dir == str(Path.cwd() / Config().output_dir)
 
 
 def test_extends_chain_in_a_user_directory(recipe_dir: Path) -> None:

@@ -36,7 +36,7 @@ from r2dist.rollout.vllm_inputs import (
     to_generations,
     vllm_prompt,
 )
-from r2dist.runtime.buckets import (
+from r2dist.sync.buckets import (
     BucketSpec,
     WeightVersionError,
     check_version,
@@ -62,8 +62,10 @@ def test_importing_r2dist_never_imports_vllm() -> None:
         "r2dist.workers.learner",
         "r2dist.runtime.local",
         "r2dist.rollout.vllm_engine",
-        "r2dist.rollout.vllm_sync",
         "r2dist.rollout.vllm_inputs",
+        "r2dist.runtime.ray_runtime",
+        "r2dist.sync.senders",
+        "r2dist.sync.receivers",
         "r2dist.rollout.memory_budget",
     ]
     code = (
@@ -190,7 +192,7 @@ def test_a_plan_of_other_sizes_is_refused_at_once() -> None:
 GLOO_PEER = """
 import json, sys
 import torch, torch.distributed as dist
-from r2dist.runtime.buckets import WeightVersionError, plan_for, receive_buckets, send_buckets
+from r2dist.sync.buckets import WeightVersionError, plan_for, receive_buckets, send_buckets
 
 rank, init = int(sys.argv[1]), sys.argv[2]
 dist.init_process_group("gloo", init_method=init, rank=rank, world_size=2)

@@ -4,7 +4,7 @@
     python tools/bench_sync.py --sizes-mb 10 100 --procs 3 --bucket-mb 32
 
 Processes 0..P-1 form the same gloo group the Ray runtime uses
-(``r2dist.runtime.weight_sync.SyncGroup``) on 127.0.0.1. Process 0 holds
+(``r2dist.sync.broadcast.SyncGroup``) on 127.0.0.1. Process 0 holds
 plain fp32 tensors shaped like a transformer's (24 layers of q/k/v with
 biases, o, gate/up/down, two norms; embeddings and an LM head), sized to each
 model size. Per size, in the same run:
@@ -68,8 +68,8 @@ def _measure(
     rank: int, group, size: float, bucket_mb: float, reps: int, first_version: int
 ) -> tuple:
     """(bytes, tensors, buckets, {method: [seconds per rep]}) of one model size."""
-    from r2dist.runtime.buckets import plan_buckets
-    from r2dist.runtime.weight_sync import Inbox, Staging, pull_weights, push_weights
+    from r2dist.sync.buckets import plan_buckets
+    from r2dist.sync.broadcast import Inbox, Staging, pull_weights, push_weights
 
     flag = torch.zeros(1)
 
@@ -102,7 +102,7 @@ def _measure(
 def _member(
     rank: int, procs: int, port: int, sizes: list[float], bucket_mb: float, reps: int, out
 ) -> None:
-    from r2dist.runtime.weight_sync import SyncGroup
+    from r2dist.sync.broadcast import SyncGroup
 
     torch.set_num_threads(1)
     group = SyncGroup("127.0.0.1", port, rank, procs, "gloo", 600.0, local_ip="127.0.0.1")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
 
@@ -30,12 +30,34 @@ class Generation:
 
 
 class RolloutEngine(Protocol):
+    """A generation engine that owns its weight sync.
+
+    The four sync calls are those of vLLM's weight-transfer API (the HF engine
+    implements them over r2dist's CPU backends, ``r2dist.sync.receivers``);
+    r2dist adds the version: ``start_weight_update`` refuses a version that is not
+    newer than ``weight_version``, and ``finish_weight_update`` records it.
+    """
+
+    weight_version: int
+
     def generate(
         self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
         """``n`` responses per prompt, prompt-major: result[i][j] is sample j of prompt i."""
         ...
 
-    def load_weights(self, weights: Mapping[str, torch.Tensor]) -> None:
-        """Replace the engine's weights by the learner's (names as in the HF state dict)."""
+    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> None:
+        """In-process sync: the learner's weights (HF state-dict names) in this process."""
         ...
+
+    def init_weight_transfer_engine(self, init_info: dict[str, Any]) -> None:
+        """Join the sender named in ``init_info`` (once per learner group)."""
+        ...
+
+    def start_weight_update(self, version: int) -> None: ...
+
+    def update_weights(self, update_info: dict[str, Any]) -> None:
+        """Load one chunk of the sync in progress."""
+        ...
+
+    def finish_weight_update(self, version: int) -> None: ...

@@ -6,8 +6,10 @@ resized image rebuilt from the prompt's patches (see ``vllm_inputs``), so vLLM
 and the learner see the same pixels and the same number of image tokens.
 
 Colocated with the learner (``rollout.sleep_when_idle``), the engine sleeps
-after each ``generate`` (level 1: weights to CPU, KV cache dropped), wakes its
+after each ``generate`` (level 2: weights and KV cache dropped), wakes its
 weights alone to receive a sync, and wakes fully for the next ``generate``.
+Weights arrive through vLLM's own weight transfer (``ipc`` when colocated,
+``nccl`` otherwise; the sender side is ``r2dist.sync``).
 """
 
 from __future__ import annotations
@@ -30,8 +32,7 @@ from r2dist.rollout.vllm_inputs import (
     to_generations,
     vllm_prompt,
 )
-from r2dist.rollout.vllm_sync import EXTENSION, ipc_handles
-from r2dist.runtime.buckets import BucketSpec, check_version
+from r2dist.sync.buckets import check_version
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +90,27 @@ def ensure_full_processor(model_dir: str | Path) -> bool:
     return True
 
 
+def llm_kwargs(cfg: Config, model_path: str | Path, enforce_eager: bool = False) -> dict[str, Any]:
+    """Everything r2dist passes to ``vllm.LLM`` (checked against vLLM's ``EngineArgs``
+    by tools/check_vllm_api.py)."""
+    r = cfg.rollout
+    return dict(
+        model=str(model_path),
+        dtype=cfg.model.dtype,
+        seed=cfg.seed,
+        tensor_parallel_size=r.tensor_parallel_size,
+        gpu_memory_utilization=r.gpu_memory_utilization,
+        enable_sleep_mode=r.sleep_when_idle,
+        enable_prefix_caching=True,
+        max_model_len=max_model_len(model_path, r.max_new_tokens),
+        limit_mm_per_prompt={"image": 1, "video": 0},
+        weight_transfer_config={"backend": "ipc" if cfg.ray.colocate else "nccl"},
+        enforce_eager=enforce_eager,
+    )
+
+
 class VLLMRolloutEngine:
-    """One vLLM engine (``tensor_parallel_size`` GPUs) with r2dist's weight-sync extension."""
+    """One vLLM engine (``tensor_parallel_size`` GPUs) receiving weights by vLLM's transfer."""
 
     def __init__(
         self,
@@ -100,27 +120,12 @@ class VLLMRolloutEngine:
         enforce_eager: bool = False,
     ):
         vllm = import_vllm()
-        r = cfg.rollout
         if Path(model_path).is_dir():
             ensure_full_processor(model_path)
-        self.llm = vllm.LLM(
-            model=str(model_path),
-            dtype=cfg.model.dtype,
-            seed=cfg.seed,
-            tensor_parallel_size=r.tensor_parallel_size,
-            gpu_memory_utilization=r.gpu_memory_utilization,
-            enable_sleep_mode=r.sleep_when_idle,
-            enable_prefix_caching=True,
-            max_model_len=max_model_len(model_path, r.max_new_tokens),
-            limit_mm_per_prompt={"image": 1, "video": 0},
-            worker_extension_cls=EXTENSION,
-            enforce_eager=enforce_eager,
-        )
+        self.llm = vllm.LLM(**llm_kwargs(cfg, model_path, enforce_eager))
         self._sampling_params = vllm.SamplingParams
         self.processor = processor
-        self.sleep_when_idle = r.sleep_when_idle
-        self.bucket_bytes = cfg.ray.sync_bucket_mb << 20
-        self.tensor_parallel_size = r.tensor_parallel_size
+        self.sleep_when_idle = cfg.rollout.sleep_when_idle
         self.weight_version = 0
         self._asleep: set[str] = set()
 
@@ -162,9 +167,10 @@ class VLLMRolloutEngine:
     # ----------------------------------------------------------------- sleep mode
 
     def sleep(self) -> None:
-        """Level 1: weights to CPU memory, KV cache dropped (colocated learner phase)."""
+        """Level 2: weights and KV cache dropped (the colocated learner phase). The
+        weights need no copy in CPU memory: the next sync overwrites them all."""
         if self.sleep_when_idle and not self._asleep:
-            self.llm.sleep(level=1)
+            self.llm.sleep(level=2)
             self._asleep = {"weights", "kv_cache"}
 
     def wake_up(self, tags: Sequence[str] | None = None) -> None:
@@ -176,52 +182,25 @@ class VLLMRolloutEngine:
 
     # ----------------------------------------------------------------- weight sync
 
-    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int | None = None) -> int:
-        """In-node sync by CUDA IPC (the local and colocated path); returns bytes.
-
-        CPU tensors (e.g. from the Ray object store) are staged on this GPU first.
-        """
-        device = torch.device("cuda", torch.cuda.current_device())
-        on_gpu = {name: t.to(device) for name, t in weights.items()}
-        version = self.weight_version + 1 if version is None else version
-        return self.load_ipc_weights(ipc_handles(on_gpu), version)
-
-    def load_ipc_weights(self, handles: list, version: int, final: bool = True) -> int:
-        """Load weights another process on this GPU shares (``vllm_sync.ipc_handles``).
-
-        Send a sync in chunks with ``final=False`` on all but the last.
-        """
-        if self.tensor_parallel_size != 1:
-            raise NotImplementedError(
-                "a CUDA IPC sync needs rollout.tensor_parallel_size=1; use NCCL"
-            )
-        check_version(version, self.weight_version)
-        self.wake_up(["weights"])
-        got = self.llm.collective_rpc("load_ipc_weights", args=(handles, version, final))
-        if final:
-            self._weights_changed(version)
-        return int(got[0])
-
-    def init_weight_group(
-        self, host: str, port: int, rank_offset: int, world_size: int, timeout_s: float = 600.0
-    ) -> list[int]:
-        """Join the learner's NCCL sync group (``weight_sync.SyncGroup``), one rank per worker.
-
-        Blocks until every member has joined: run it beside the learner's ``join_sync``.
-        """
-        return self.llm.collective_rpc(
-            "init_weight_group", args=(host, port, rank_offset, world_size, timeout_s)
+    def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> None:
+        raise NotImplementedError(
+            "rollout.engine=vllm syncs through vLLM's weight transfer, which runs under "
+            "runtime=ray (learner and engine in their own processes)"
         )
 
-    def receive_weights(self, plan: Sequence[BucketSpec], version: int) -> int:
-        """Receive one sync while the learner runs ``weight_sync.push_weights``; returns bytes."""
-        self.wake_up(["weights"])
-        plain = [spec.as_plain() for spec in plan]
-        got = self.llm.collective_rpc("receive_weights", args=(plain, version))
-        self._weights_changed(version)
-        return int(got[0])
+    def init_weight_transfer_engine(self, init_info: dict[str, Any]) -> None:
+        self.llm.init_weight_transfer_engine({"init_info": init_info})
 
-    def _weights_changed(self, version: int) -> None:
+    def start_weight_update(self, version: int) -> None:
+        check_version(version, self.weight_version)
+        self.wake_up(["weights"])  # after sleep level 2 the weight memory is re-allocated here
+        self.llm.start_weight_update()
+
+    def update_weights(self, update_info: dict[str, Any]) -> None:
+        self.llm.update_weights({"update_info": update_info})
+
+    def finish_weight_update(self, version: int) -> None:
+        self.llm.finish_weight_update(weight_version=str(version))
         # Cached KV blocks were computed by the old weights.
         self.llm.reset_prefix_cache()
         self.weight_version = version

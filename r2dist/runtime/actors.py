@@ -1,14 +1,15 @@
 """The Ray actor classes: the local worker classes plus what distribution needs.
 
 Each wraps one worker of ``r2dist.workers`` and adds only process set-up
-(torch.distributed for the learner ranks) and the weight-sync endpoints; the
-math stays in the workers. The group modules beside this one turn these into
+(torch.distributed for the learner ranks) and the weight-transfer endpoints
+(``r2dist.sync``); the math stays in the workers. The group modules beside this one turn these into
 actors (``ray.remote(cls).options(...)``) and hide them behind proxies.
 """
 
 from __future__ import annotations
 
 import os
+import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -16,16 +17,9 @@ import torch
 
 from r2dist.config import Config
 from r2dist.rollout.base import Generation, SamplingParams
-from r2dist.runtime.buckets import BucketSpec
-from r2dist.runtime.weight_sync import (
-    Inbox,
-    Staging,
-    SyncGroup,
-    free_endpoint,
-    pull_weights,
-    push_weights,
-    sync_plan,
-)
+from r2dist.sync.broadcast import free_endpoint
+from r2dist.sync.client import RolloutClient
+from r2dist.sync.senders import SenderSpec, WeightSender, make_sender
 
 
 class StaleWeightsError(RuntimeError):
@@ -37,15 +31,23 @@ def sync_backend() -> str:
 
 
 class RolloutActor:
-    """A RolloutWorker that receives its weights from the sync group."""
+    """A RolloutWorker whose engine receives weights through ``r2dist.sync``.
 
-    def __init__(self, cfg: Config, model_path: str | Path, splits: Mapping[str, str | Path]):
+    The four sync methods are the client's targets (``sync.client.RolloutClient``)
+    and go straight to the engine, which owns its transfer.
+    """
+
+    def __init__(
+        self, cfg: Config, model_path: str | Path, splits: Mapping[str, str | Path], device_key: int
+    ):
         from r2dist.workers.rollout_worker import RolloutWorker
 
-        self.worker = RolloutWorker(cfg, model_path, splits)
-        self.group: SyncGroup | None = None
-        self.inbox = Inbox()  # receive buffers, reused by every sync
-        self.partial = False  # an engine load failed half-way: its weights are mixed
+        self.worker = RolloutWorker(cfg, model_path, splits, device_key)
+        self.partial = False  # a sync failed half-way: the engine's weights are mixed
+        self._incarnation = uuid.uuid4().hex  # changes when Ray restarts this actor
+
+    def incarnation(self) -> str:
+        return self._incarnation
 
     def ping(self) -> int:
         """The weight version held (0 = as loaded from the model path)."""
@@ -62,37 +64,25 @@ class RolloutActor:
         return self.worker.generate(split, ids, n, params)
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
+        """A sync through the object store (weights from the driver, e.g. a checkpoint)."""
         self.partial = True
         self.worker.load_weights(weights, version)
         self.partial = False
         return version
 
-    def join_sync(self, host: str, port: int, rank: int, size: int, timeout_s: float) -> None:
-        """Join as rank ``rank`` (a vLLM engine: ranks ``rank`` to ``rank + TP - 1``, one a GPU worker)."""
-        engine = self.worker.engine
-        if hasattr(engine, "init_weight_group"):
-            engine.init_weight_group(host, port, rank, size, timeout_s)
-            return
-        self.group = None  # leave the previous group before joining the next
-        self.group = SyncGroup(host, port, rank, size, sync_backend(), timeout_s)
+    def init_weight_transfer_engine(self, init_info: dict) -> None:
+        self.worker.engine.init_weight_transfer_engine(init_info)
 
-    def pull_weights(self, plan: list, version: int) -> int:
-        """Receive sync ``version`` from learner rank 0 and load it.
+    def start_weight_update(self, version: int) -> None:
+        self.worker.engine.start_weight_update(version)
+        self.partial = True
 
-        The HF engine takes all buckets in one load; a vLLM engine's workers load
-        each bucket as it arrives (``rollout.vllm_sync``).
-        """
-        specs = [BucketSpec.from_plain(p) for p in plan]
-        engine = self.worker.engine
-        if hasattr(engine, "receive_weights"):
-            self.partial = True
-            engine.receive_weights(specs, version)
-            self.worker.weight_version, self.partial = version, False
-            return version
-        if self.group is None:
-            raise RuntimeError("pull_weights before join_sync")
-        weights = pull_weights(self.group, specs, version, self.worker.weight_version, self.inbox)
-        return self.load_weights(weights, version)
+    def update_weights(self, update_info: dict) -> None:
+        self.worker.engine.update_weights(update_info)
+
+    def finish_weight_update(self, version: int) -> None:
+        self.worker.engine.finish_weight_update(version)
+        self.partial = False
 
     def engine_weights(self) -> dict[str, torch.Tensor]:
         """The HF engine's current weights, for checks."""
@@ -131,8 +121,7 @@ class LearnerActor:
     def __init__(self, rank: int, world_size: int):
         self.rank, self.world_size = rank, world_size
         self.learner = None
-        self.group: SyncGroup | None = None
-        self.staging = Staging()  # rank 0's send buffers, reused by every sync
+        self.sender: WeightSender | None = None
 
     def endpoint(self) -> tuple[str, int]:
         """Rank 0's address and a free port, for torch.distributed's rendezvous."""
@@ -195,16 +184,26 @@ class LearnerActor:
     def skipped_steps(self) -> int:
         return self.learner.skipped_steps
 
-    # ----------------------------------------------------------------- weight sync (rank 0 sends)
+    # ----------------------------------------------------------------- weight transfer
 
-    def sync_plan(self, bucket_mb: float) -> list:
-        return [spec.as_plain() for spec in sync_plan(self.learner.engine.model, bucket_mb)]
+    def init_transfer(self, spec: SenderSpec, engines: Sequence) -> None:
+        """Build this rank's sender for ``engines`` (rollout actor handles); rank 0
+        rendezvouses with them, the others prepare their side."""
+        self.shutdown_transfer()
+        client = RolloutClient(engines, stride=spec.ranks_per_engine)
+        self.sender = make_sender(spec, self.learner.engine.model, client)
 
-    def join_sync(self, host: str, port: int, size: int, timeout_s: float) -> None:
-        self.group = None
-        self.group = SyncGroup(host, port, 0, size, sync_backend(), timeout_s)
+    def send_weights(self, version: int) -> int:
+        """Every rank calls this for every sync; rank 0 drives the engines."""
+        if self.sender is None:
+            raise RuntimeError("send_weights before init_transfer")
+        self.sender.client.version = version
+        self.learner.before_sync()
+        self.sender.send_weights()
+        self.learner.after_sync()
+        return version
 
-    def push_weights(self, plan: list, version: int) -> int:
-        specs = [BucketSpec.from_plain(p) for p in plan]
-        group = self.group if self.rank == 0 else None
-        return push_weights(self.learner.engine.model, specs, version, group, self.staging)
+    def shutdown_transfer(self) -> None:
+        if self.sender is not None:
+            self.sender.shutdown()
+            self.sender = None

@@ -20,12 +20,16 @@ from pathlib import Path
 
 import ray
 import torch
-from ray.exceptions import RayActorError, RayTaskError
+from ray.exceptions import RayActorError
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from r2dist.config import Config
 from r2dist.runtime.actors import LearnerActor
 from r2dist.runtime.calls import CallFailed, gather
+from r2dist.sync.backends import transfer_backend, uses_handles
+from r2dist.sync.senders import SenderSpec
+
+DRAIN_S = 30.0  # after a failed transfer, how long the other ranks get to leave it
 
 
 class LearnerGroupError(RuntimeError):
@@ -58,9 +62,9 @@ class ShardedRows(Sequence):
 class WeightsHandle:
     """What ``LearnerGroup.weights()`` returns: a marker, not tensors.
 
-    Given to ``RolloutGroup.load_weights`` it runs the bucketed broadcast from
-    learner rank 0 to the rollout workers (the weights never pass through the
-    driver); ``materialize()`` gathers the consolidated weights to the driver.
+    Given to ``RolloutGroup.load_weights`` it runs the weight transfer from the
+    learner ranks to the rollout workers (``r2dist.sync``: the weights never pass
+    through the driver); ``materialize()`` gathers the consolidated weights to the driver.
     The sync sends the weights the learner holds when it runs.
     """
 
@@ -85,7 +89,8 @@ class LearnerGroup:
         bundles: Sequence[int],
     ):
         self.cfg = cfg
-        self.token = uuid.uuid4().hex  # identifies this group to the sync groups built on it
+        self.token = uuid.uuid4().hex  # identifies this group to the transfers built on it
+        self.bundles = list(bundles)
         k = len(bundles)
         actor = ray.remote(LearnerActor)
         self.ranks = [
@@ -101,7 +106,6 @@ class LearnerGroup:
         ]
         master = self._call_rank0("endpoint")
         self._call("setup", cfg, stage, policy_path, dict(splits), ref_path, master)
-        self._plan: list | None = None
         self._batch: tuple[object, ray.ObjectRef] | None = None
 
     # ----------------------------------------------------------------- calls
@@ -169,35 +173,50 @@ class LearnerGroup:
     def skipped_steps(self) -> int:
         return self._call_rank0("skipped_steps")
 
-    # ----------------------------------------------------------------- weight sync (see RolloutGroup)
+    # ----------------------------------------------------------------- weight transfer (see RolloutGroup)
 
-    def sync_plan(self) -> list:
-        if self._plan is None:
-            self._plan = self._call_rank0("sync_plan", self.cfg.ray.sync_bucket_mb)
-        return self._plan
+    def init_transfer(self, engines: Sequence, engine_bundles: Sequence[int]) -> None:
+        """Every rank builds its sender for ``engines`` (rollout actors in ``engine_bundles``)."""
+        backend = transfer_backend(self.cfg)
+        if uses_handles(backend):
+            strays = sorted(set(engine_bundles) - set(self.bundles))
+            if strays:
+                raise LearnerGroupError(
+                    f"the '{backend}' weight transfer hands each engine the copy of the learner "
+                    f"rank in its placement bundle, but bundles {strays} hold an engine and no "
+                    "learner rank: use rollout.num_workers <= learner.num_ranks when colocated"
+                )
+        tp = self.cfg.rollout.tensor_parallel_size if self.cfg.rollout.engine == "vllm" else 1
+        token = uuid.uuid4().hex
+        specs = [
+            SenderSpec(
+                backend, rank, len(self.ranks), tuple(self.bundles), len(engines), tp,
+                self.cfg.ray.sync_bucket_mb, self.cfg.ray.sync_timeout_s, token,
+            )
+            for rank in range(len(self.ranks))
+        ]
+        self._wait([r.init_transfer.remote(spec, list(engines)) for r, spec in zip(self.ranks, specs, strict=True)])
 
-    def sync_endpoint(self) -> tuple[str, int]:
-        return self._call_rank0("endpoint")
-
-    def join_sync(self, host: str, port: int, size: int) -> ray.ObjectRef:
-        return self.ranks[0].join_sync.remote(host, port, size, self.cfg.ray.sync_timeout_s)
-
-    def push_weights(self, version: int) -> list[ray.ObjectRef]:
-        plan = self.sync_plan()
-        return [r.push_weights.remote(plan, version) for r in self.ranks]
-
-    def wait_push(self, refs: list[ray.ObjectRef]) -> Exception | None:
-        """None, or rank 0's broadcast error (a receiver failed); any other failure raises."""
-        self._wait(refs[1:], first_rank=1)
+    def send_weights(self, version: int) -> Exception | None:
+        """None, or the transfer's error (an engine failed or died: the rollout group
+        recovers); a learner rank that died stops the run."""
+        refs = [r.send_weights.remote(version) for r in self.ranks]
         try:
-            ray.get(refs[0])
-        except RayActorError as exc:
-            raise self._fail(0, exc) from exc
-        except RayTaskError as exc:
-            return exc
+            gather(refs)
+        except CallFailed as failed:
+            if isinstance(failed.cause, RayActorError):
+                raise self._fail(failed.index, failed.cause) from failed.cause
+            # Peers may still wait in the transfer's collectives for the failed rank.
+            _, pending = ray.wait(refs, num_returns=len(refs), timeout=DRAIN_S)
+            if pending:
+                raise self._fail(failed.index, failed.cause) from failed.cause
+            return failed.cause
         return None
 
     def shutdown(self) -> None:
+        """Close the ranks' transfers (their shared-memory files), then kill them."""
+        refs = [r.shutdown_transfer.remote() for r in self.ranks]
+        ray.wait(refs, num_returns=len(refs), timeout=10.0)  # dead or stuck ranks: kill anyway
         for r in self.ranks:
             ray.kill(r)
         self.ranks = []

@@ -11,6 +11,8 @@ The reward pool is model-free and lives for the whole run.
 from __future__ import annotations
 
 import logging
+import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -19,7 +21,7 @@ from ray.util.placement_group import placement_group, remove_placement_group
 
 from r2dist.config import Config
 from r2dist.runtime.learner_group import LearnerGroup
-from r2dist.runtime.placement import Layout, layout
+from r2dist.runtime.placement import Layout, bundle_node_ips, by_node, layout
 from r2dist.runtime.reward_pool import RewardPool
 from r2dist.runtime.rollout_group import RolloutGroup
 
@@ -27,7 +29,12 @@ log = logging.getLogger(__name__)
 
 
 def _reserve(plan: Layout, timeout_s: float):
-    """The run's placement group, or an error naming what the cluster lacks."""
+    """The run's placement group, or an error naming what the cluster lacks.
+
+    Once granted, ``plan``'s learner and rollout bundles are put in node order
+    (``placement.by_node``) in place, so that the ranks of one node are contiguous
+    whatever bundle indices Ray put where.
+    """
     group = placement_group(plan.bundles, strategy="PACK")
     if not group.wait(timeout_s):
         remove_placement_group(group)
@@ -39,7 +46,15 @@ def _reserve(plan: Layout, timeout_s: float):
             f"{have.get('CPU', 0):g} CPUs and {have.get('GPU', 0):g} GPUs. Lower "
             "ray.num_cpus_per_* / num_gpus_per_*, or start Ray with more (ray start --num-cpus)."
         )
+    plan.learner_bundles, plan.rollout_bundles = by_node(plan, bundle_node_ips(group))
     return group
+
+
+def rehearsal_resources(cfg: Config, plan: Layout) -> dict[str, int]:
+    """A rehearsal's private cluster declares what the GPU recipe asks for: its GPUs
+    as logical resources, and CPUs enough for every actor (they share this machine's)."""
+    cpus = plan.total("CPU") + cfg.reward.num_workers * cfg.ray.num_cpus_per_reward
+    return {"num_cpus": math.ceil(cpus), "num_gpus": math.ceil(plan.total("GPU"))}
 
 
 class RayRuntime:
@@ -54,7 +69,11 @@ class RayRuntime:
             # A private cluster (address=local) lives for this run only: no dashboard,
             # whose processes would take CPU from the workers on a small machine.
             private = cfg.ray.address == "local"
-            ray.init(address=cfg.ray.address, include_dashboard=False if private else None)
+            ray.init(
+                address=cfg.ray.address,
+                include_dashboard=False if private else None,
+                **(rehearsal_resources(cfg, self.layout) if cfg.rehearsal else {}),
+            )
         self.placement = _reserve(self.layout, cfg.ray.placement_timeout_s)
         self._rollout: RolloutGroup | None = None
         self._learner: LearnerGroup | None = None
@@ -102,6 +121,10 @@ class RayRuntime:
 
 
 def _abs(path: str | Path) -> str:
-    """Actors may run in another working directory: local paths go absolute, hub ids stay."""
+    """Actors may run in another working directory: local paths go absolute, hub ids stay.
+
+    The config's paths are absolute already (``recipes.absolute_paths``); this covers
+    paths built here. ``abspath``, not ``resolve``, as there: symlinks keep their names.
+    """
     p = Path(path).expanduser()
-    return str(p.resolve()) if p.exists() else str(path)
+    return os.path.abspath(p) if p.exists() else str(path)

@@ -1,10 +1,11 @@
 """R rollout workers behind one proxy with the RolloutWorker's methods.
 
 ``generate`` splits the prompts across the workers in order and concatenates
-their answers. Weights arrive by broadcast: given the learner group's
-``WeightsHandle``, ``load_weights`` builds (once per learner group and member
-set) a sync group of learner rank 0 plus the workers, and both sides run the
-bucketed broadcast; the tensors never pass through the driver.
+their answers. Given the learner group's ``WeightsHandle``, ``load_weights``
+has the learner ranks build their weight senders for the workers (once per
+learner group and member set: ``r2dist.sync``, whose backend the layout picks)
+and send; learner rank 0 drives the workers directly, and the tensors never
+pass through the driver.
 
 Versions: every worker holds a weight version; ``generate`` sends the version
 the controller last loaded, and a worker holding another (a restart, a failed
@@ -28,10 +29,11 @@ from r2dist.rollout.base import Generation, SamplingParams
 from r2dist.runtime.actors import RolloutActor, StaleWeightsError
 from r2dist.runtime.calls import RESTART_WAIT_S, gather, gather_each, wait_alive
 from r2dist.runtime.learner_group import WeightsHandle
+from r2dist.runtime.placement import rollout_gpus
 from r2dist.workers.distributed import shard
 
 SEED_STRIDE = 1_000_003  # worker i samples with seed + i * SEED_STRIDE; worker 0 as local mode
-DRAIN_S = 10.0  # after a failed broadcast, how long the other receivers get to finish
+DRAIN_S = 10.0  # after a failed transfer, how long a member may take to answer a ping
 
 
 class RolloutGroupError(RuntimeError):
@@ -52,20 +54,21 @@ class RolloutGroup:
         bundles: Sequence[int],
     ):
         self.cfg = cfg
+        self.bundles = list(bundles)
         actor = ray.remote(RolloutActor)
         self.actors = [
             actor.options(
                 num_cpus=cfg.ray.num_cpus_per_rollout,
-                num_gpus=cfg.ray.num_gpus_per_rollout,
+                num_gpus=rollout_gpus(cfg),
                 max_restarts=cfg.ray.max_restarts,
                 max_task_retries=0,
                 scheduling_strategy=PlacementGroupSchedulingStrategy(
                     placement, placement_group_bundle_index=b
                 ),
-            ).remote(cfg, model_path, dict(splits))
+            ).remote(cfg, model_path, dict(splits), b)
             for b in bundles
         ]
-        gather([a.ping.remote() for a in self.actors])
+        self._incarnations = gather([a.incarnation.remote() for a in self.actors])
         self.version = 0
         self._source: WeightsHandle | ray.ObjectRef | None = None  # what the last load sent
         self._group_key: tuple | None = None
@@ -107,7 +110,7 @@ class RolloutGroup:
             if not _recoverable(exc):
                 raise exc
             try:
-                wait_alive(self.actors[i], RESTART_WAIT_S)
+                self._revive(i)
             except RayActorError as dead:
                 raise RolloutGroupError(
                     f"rollout worker {i} died and cannot be restarted (ray.max_restarts="
@@ -115,6 +118,11 @@ class RolloutGroup:
                 ) from exc
         if self.version > 0:
             self._send(self.version, sorted(failures))
+
+    def _revive(self, i: int) -> None:
+        """Wait for restarted worker ``i`` and note which incarnation it is."""
+        wait_alive(self.actors[i], RESTART_WAIT_S)
+        self._incarnations[i] = ray.get(self.actors[i].incarnation.remote())
 
     # ----------------------------------------------------------------- weights
 
@@ -135,9 +143,9 @@ class RolloutGroup:
             )
             if not failures:
                 return
-            self._group_key = None  # rebuild the group around the restarted workers
+            self._group_key = None  # rebuild the transfer around the restarted workers
             for i in failures:
-                wait_alive(self.actors[i], RESTART_WAIT_S)
+                self._revive(i)
             members = sorted(failures)
         raise RolloutGroupError(f"weight sync {version} kept failing for rollout workers {members}")
 
@@ -147,23 +155,30 @@ class RolloutGroup:
         return self._failures(members, failed)
 
     def _broadcast(self, version: int, members: list[int]) -> dict[int, Exception]:
+        """One transfer from the learner group; the members that died in it."""
         learners = self._source.learners
         self._join(learners, members)
-        pushes = learners.push_weights(version)
-        plan = learners.sync_plan()
-        pulls = [self.actors[i].pull_weights.remote(plan, version) for i in members]
-        push_error = learners.wait_push(pushes)
-        if push_error is not None:
-            # Rank 0 stopped sending: receivers still waiting would wait until the
-            # group's timeout. Restart the ones that do not finish soon.
-            _, pending = ray.wait(pulls, num_returns=len(pulls), timeout=DRAIN_S)
-            for ref in pending:
-                ray.kill(self.actors[members[pulls.index(ref)]], no_restart=False)
-        _, failed = gather_each(pulls)
-        failures = self._failures(members, failed)
-        if push_error is not None and not failures:
-            raise push_error
-        return failures
+        error = learners.send_weights(version)
+        if error is None:
+            return {}
+        # A member died mid-sync (or refused it): the others may wait in the transfer
+        # for it, so every member is restarted and the whole transfer rebuilt.
+        dead = {}
+        for i in members:
+            try:
+                alive = ray.get(self.actors[i].incarnation.remote(), timeout=DRAIN_S)
+            except Exception as exc:  # noqa: BLE001 - dead, hung or restarting: all recoverable
+                dead[i] = exc
+                continue
+            if alive != self._incarnations[i]:
+                dead[i] = RuntimeError(f"rollout worker {i} restarted during sync {version}")
+        if not dead:
+            raise error
+        for i in members:
+            if i not in dead:
+                ray.kill(self.actors[i], no_restart=False)
+                dead[i] = error
+        return dead
 
     def _failures(self, members: list[int], failed: dict[int, Exception]) -> dict[int, Exception]:
         out = {members[pos]: exc for pos, exc in failed.items()}
@@ -176,17 +191,7 @@ class RolloutGroup:
         key = (learners.token, tuple(members))
         if self._group_key == key:
             return
-        host, port = learners.sync_endpoint()
-        # A vLLM engine joins with each of its tensor-parallel GPU workers.
-        tp = self.cfg.rollout.tensor_parallel_size if self.cfg.rollout.engine == "vllm" else 1
-        size = 1 + len(members) * tp
-        timeout = self.cfg.ray.sync_timeout_s
-        refs = [learners.join_sync(host, port, size)]
-        refs += [
-            self.actors[i].join_sync.remote(host, port, 1 + m * tp, size, timeout)
-            for m, i in enumerate(members)
-        ]
-        gather(refs)
+        learners.init_transfer([self.actors[i] for i in members], [self.bundles[i] for i in members])
         self._group_key = key
 
     # ----------------------------------------------------------------- checks and teardown

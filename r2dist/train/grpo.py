@@ -72,6 +72,7 @@ def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict
         keys.RESPONSE_LENGTH_MAX: float(lengths.max()),
         keys.RESPONSE_LENGTH_CLIP_RATIO: float(np.mean([not r.finished for r in responses])),
         **timer.as_metrics(),
+        **{k: v for k, v in stats.items() if k.startswith("perf/")},  # device memory, GPU only
     }
     out[keys.PERF_TOKENS_PER_S] = float(lengths.sum()) / timer.seconds["step"]
     return out

@@ -31,6 +31,7 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
                 keys.ACTOR_SKIPPED_NONFINITE: learner.skipped_steps,
                 "timing_s/step": elapsed,
                 keys.PERF_TOKENS_PER_S: stats.get("tokens", 0.0) / elapsed,
+                **{k: v for k, v in stats.items() if k.startswith("perf/")},  # GPU memory
             }
             global_step = ctx.global_step("sft", step + 1)
             if (step + 1) % cfg.logging.log_every == 0:

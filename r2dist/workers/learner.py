@@ -112,6 +112,11 @@ class Learner:
             else:
                 self.reference.to(self.device)
         self.skipped_steps = 0
+        # A vLLM engine on this GPU generates while the learner waits: park the
+        # optimizer state in CPU memory then (``after_sync``).
+        self._parks = cfg.ray.colocate and cfg.rollout.engine == "vllm"
+        self._parked = False
+        self._peaks: dict[str, float] = {}
 
     @property
     def device(self) -> torch.device:
@@ -122,6 +127,7 @@ class Learner:
 
     def sft_step(self, split: str, ids: Sequence[str]) -> dict[str, float]:
         """One optimizer step of response-only cross-entropy over ``ids`` (this rank's rows)."""
+        self._unpark()
         samples = self.store.samples(split, ids)
         tok = self.store.processor
         responses = [tok.encode_response(self.store.sft_target(s)) for s in samples]
@@ -142,7 +148,8 @@ class Learner:
         lr = self.engine.current_lr()
         norm = self.engine.step()
         loss_sum = sum_over_ranks({"loss": loss_sum}, self.world_size)["loss"]
-        return {"loss": loss_sum, "grad_norm": norm, "lr": lr, "tokens": float(total_tokens)}
+        stats = {"loss": loss_sum, "grad_norm": norm, "lr": lr, "tokens": float(total_tokens)}
+        return {**stats, **self._memory_peaks("sft")}
 
     # ----------------------------------------------------------------- GRPO
 
@@ -153,6 +160,7 @@ class Learner:
         model = self.reference if reference else self.engine
         if model is None:
             return []
+        self._unpark()
         out: list[torch.Tensor] = []
         micro_size = self.cfg.grpo.micro_batch_size
         for rows in micro_slices(len(batch.ids), micro_size, self.rank, self.world_size):
@@ -163,6 +171,7 @@ class Learner:
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
                 out.extend(logp[i][micro.target_mask[i]].cpu() for i in range(micro.num_rows))
+        self._peaks.update(self._memory_peaks("ref" if reference else "old"))
         return out
 
     def grpo_update(
@@ -181,6 +190,7 @@ class Learner:
         """
         n = len(batch.ids)
         num_tokens = sum(len(r) for r in batch.response_ids)
+        self._unpark()
         advantages = advantages.to(self.device)
         stats: dict[str, float] = {}
         micro_size = self.cfg.grpo.micro_batch_size
@@ -213,7 +223,8 @@ class Learner:
             sums = sum_over_ranks(sums, self.world_size)
             lr = self.engine.current_lr()
             stats = {**sums, "grad_norm": self.engine.step(), "lr": lr}
-        return stats
+        peaks, self._peaks = {**self._peaks, **self._memory_peaks("update")}, {}
+        return {**stats, **peaks}
 
     def _norm_length(self) -> int:
         return self.cfg.algorithm.norm_length or self.cfg.rollout.max_new_tokens
@@ -224,15 +235,49 @@ class Learner:
         self.engine.skip_step()
         return {"skipped": 1.0, "lr": self.engine.current_lr()}
 
+    # ----------------------------------------------------------------- device memory
+
+    def before_sync(self) -> None:
+        """Return cached blocks to the driver before a sync allocates its buffers."""
+        if torch.cuda.is_available():
+            torch.cuda.empty_cache()
+
+    def after_sync(self) -> None:
+        """Colocated with vLLM: optimizer state to CPU memory while the engine generates."""
+        if self._parks and not self._parked:
+            self.engine.offload_states()
+            self._parked = True
+            torch.cuda.empty_cache()
+
+    def _unpark(self) -> None:
+        if self._parked:
+            self.engine.reload_states()
+            self._parked = False
+
+    def _memory_peaks(self, phase: str) -> dict[str, float]:
+        """``perf/max_memory_{allocated,reserved}_gb/<phase>`` since the last phase (GPU only)."""
+        if not torch.cuda.is_available():
+            return {}
+        gib = 2**30
+        out = {
+            f"perf/max_memory_allocated_gb/{phase}": torch.cuda.max_memory_allocated() / gib,
+            f"perf/max_memory_reserved_gb/{phase}": torch.cuda.max_memory_reserved() / gib,
+        }
+        torch.cuda.reset_peak_memory_stats()
+        if phase != "sft":
+            torch.cuda.empty_cache()  # the phase is over: let the next one (or vLLM) have it
+        return out
+
     # ----------------------------------------------------------------- weights and state
 
     def weights(self) -> dict[str, torch.Tensor]:
-        """Consolidated weights, for the rollout workers and for export."""
+        """Consolidated weights on rank 0 (``{}`` on the others under ZeRO-3), for
+        export and for an in-process rollout engine."""
         return self.engine.full_state_dict()
 
     def export(self, path: Path) -> None:
         """The HF model + processor, reloadable with ``from_pretrained``; rank 0 writes."""
-        weights = self.weights()  # collective under ZeRO-3: every rank gathers
+        weights = self.weights()  # collective under ZeRO-3: every rank joins, rank 0 holds
         if self.rank != 0:
             return
         path.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,10 @@ from r2dist.rollout.base import Generation, RolloutEngine, SamplingParams
 from r2dist.workers.sample_store import SampleStore
 
 
-def build_engine(cfg: Config, model_path: str | Path, store: SampleStore) -> RolloutEngine:
+def build_engine(
+    cfg: Config, model_path: str | Path, store: SampleStore, device_key: int = 0
+) -> RolloutEngine:
+    """``device_key``: the placement bundle the worker sits in (handle syncs pick by it)."""
     if cfg.rollout.engine == "vllm":
         # The only import of vLLM: a CPU install never reaches it.
         from r2dist.rollout.vllm_engine import VLLMRolloutEngine
@@ -21,7 +24,8 @@ def build_engine(cfg: Config, model_path: str | Path, store: SampleStore) -> Rol
         return VLLMRolloutEngine(cfg, model_path, store.processor)
     from r2dist.rollout.hf_engine import HFRolloutEngine
 
-    return HFRolloutEngine(load_model(model_path, cfg.model).to(worker_device()), store.processor)
+    model = load_model(model_path, cfg.model).to(worker_device())
+    return HFRolloutEngine(model, store.processor, device_key=device_key)
 
 
 class RolloutWorker:
@@ -31,11 +35,20 @@ class RolloutWorker:
     that a batch was sampled from the weights it expects.
     """
 
-    def __init__(self, cfg: Config, model_path: str | Path, splits: Mapping[str, str | Path]):
+    def __init__(
+        self,
+        cfg: Config,
+        model_path: str | Path,
+        splits: Mapping[str, str | Path],
+        device_key: int = 0,
+    ):
         processor = load_processor(model_path, cfg.model)
         self.store = SampleStore(splits, cfg.data, processor)
-        self.engine = build_engine(cfg, model_path, self.store)
-        self.weight_version = 0
+        self.engine = build_engine(cfg, model_path, self.store, device_key)
+
+    @property
+    def weight_version(self) -> int:
+        return self.engine.weight_version
 
     def generate(
         self, split: str, ids: Sequence[str], n: int, params: SamplingParams
@@ -43,6 +56,6 @@ class RolloutWorker:
         return self.engine.generate(self.store.encode(split, ids), n, params)
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
-        self.engine.load_weights(weights)
-        self.weight_version = version
+        """In-process sync (runtime=local)."""
+        self.engine.load_weights(weights, version)
         return version

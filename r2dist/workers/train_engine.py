@@ -64,6 +64,8 @@ class TrainEngine(Protocol):
     def save_state(self, path: Path) -> None: ...
     def load_state(self, path: Path) -> None: ...
     def full_state_dict(self) -> dict[str, torch.Tensor]: ...
+    def offload_states(self) -> None: ...
+    def reload_states(self) -> None: ...
 
 
 class TorchTrainEngine:
@@ -122,6 +124,12 @@ class TorchTrainEngine:
 
     def full_state_dict(self) -> dict[str, torch.Tensor]:
         return {k: v.detach() for k, v in self.model.state_dict().items()}
+
+    def offload_states(self) -> None:
+        """Nothing to do: one process, and no engine shares its device."""
+
+    def reload_states(self) -> None:
+        """Nothing to do (see ``offload_states``)."""
 
 
 def deepspeed_config(spec: OptimSpec, zero_stage: int, bf16: bool, offload: bool) -> dict:
@@ -240,11 +248,22 @@ class DeepSpeedTrainEngine:
         )
 
     def full_state_dict(self) -> dict[str, torch.Tensor]:
-        """The consolidated weights (gathered from every ZeRO-3 shard)."""
-        if self.zero_stage == 3:
-            import deepspeed
+        """The consolidated weights on rank 0 (``{}`` on the others).
 
-            params = list(self.model.parameters())
-            with deepspeed.zero.GatheredParameters(params, modifier_rank=None):
-                return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        Under ZeRO-3 this is DeepSpeed's consolidated 16-bit state dict: gathered a
+        layer at a time and moved to the CPU on rank 0, so no rank ever holds a
+        second full copy on its device (a collective: every rank calls it).
+        """
+        if self.zero_stage == 3:
+            return self.engine._zero3_consolidated_16bit_state_dict() or {}
         return {k: v.detach() for k, v in self.model.state_dict().items()}
+
+    def offload_states(self) -> None:
+        """ZeRO-3 optimizer states, fp32 master weights and gradients to CPU memory
+        while a colocated engine generates on this GPU (DeepSpeed's own offload)."""
+        if self.zero_stage == 3 and torch.cuda.is_available():
+            self.engine.offload_states()
+
+    def reload_states(self) -> None:
+        if self.zero_stage == 3 and torch.cuda.is_available():
+            self.engine.reload_states()

@@ -3,7 +3,7 @@
 The group is stateless: its own TCPStore and process group object, never
 torch.distributed's default group (DeepSpeed owns that one on the learner
 ranks, and rollout workers have none). gloo on CPU, NCCL on GPU. The bucket
-layout and the version headers are ``r2dist.runtime.buckets``'.
+layout and the version headers are ``r2dist.sync.buckets``'.
 
 Under ZeRO-3 no rank holds a whole parameter, so the sender gathers one
 bucket's parameters at a time (a collective over every learner rank: all of
@@ -14,7 +14,6 @@ the rollout engine loaded the same ones from the same checkpoint.
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import socket
 from collections.abc import Sequence
@@ -22,7 +21,8 @@ from collections.abc import Sequence
 import torch
 import torch.distributed as dist
 
-from r2dist.runtime.buckets import (
+from r2dist.sync.source import gathered
+from r2dist.sync.buckets import (
     HEADER_LEN,
     BucketSpec,
     WeightVersionError,
@@ -119,18 +119,6 @@ class Staging:
             work.wait()
 
 
-def parameter_meta(model: torch.nn.Module) -> list[tuple[str, tuple[int, ...], torch.dtype]]:
-    """(name, full shape, dtype) of every parameter; ZeRO-3 keeps the full shape in ``ds_shape``."""
-    return [
-        (name, tuple(getattr(p, "ds_shape", p.shape)), p.dtype)
-        for name, p in model.named_parameters()
-    ]
-
-
-def sync_plan(model: torch.nn.Module, bucket_mb: float) -> list[BucketSpec]:
-    return plan_buckets(parameter_meta(model), int(bucket_mb * 2**20))
-
-
 def push_weights(
     model: torch.nn.Module,
     plan: Sequence[BucketSpec],
@@ -151,7 +139,7 @@ def push_weights(
     sent = 0
     for index, spec in enumerate(plan):
         tensors = [params[name] for name in spec.names]
-        with _gathered(tensors):
+        with gathered(tensors):
             if group is None or error is not None:
                 continue
             try:
@@ -180,16 +168,6 @@ def _pack_into(spec: BucketSpec, tensors: Sequence[torch.Tensor], flat: torch.Te
             raise ValueError(f"tensor '{name}' is {list(t.shape)}, the plan says {list(shape)}")
         raw = t.data.detach().contiguous().reshape(-1).view(torch.uint8)
         flat[offset : offset + raw.numel()].copy_(raw)
-
-
-def _gathered(tensors: list[torch.Tensor]):
-    """Gather ZeRO-3 partitions of ``tensors`` for the block (all learner ranks at once)."""
-    partitioned = [t for t in tensors if hasattr(t, "ds_id")]
-    if not partitioned:
-        return contextlib.nullcontext()
-    import deepspeed
-
-    return deepspeed.zero.GatheredParameters(partitioned, modifier_rank=None)
 
 
 class Inbox:

@@ -1,0 +1,82 @@
+"""The GPU backends: vLLM 0.34's own trainer-side weight-transfer engines.
+
+Imported only when a run uses ``rollout.engine=vllm`` (a CPU install has no
+vLLM). ``nccl`` broadcasts from learner rank 0 to every engine's GPU workers;
+``ipc`` is for a learner rank sharing its GPU with an engine: under ZeRO-3
+every rank gathers each bucket, so every rank holds every parameter, vLLM
+all-gathers the ranks' IPC handles over DeepSpeed's process group, and each
+engine maps the copy on its own GPU (matched by GPU UUID). Both run packed
+(bounded buffers), so a gathered bucket is copied out before the next is
+gathered. What r2dist relied on is listed in docs/gpu.md and checked against
+the real package by tools/check_vllm_api.py.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from functools import cached_property
+
+import torch
+from vllm.distributed.weight_transfer import (
+    ParamMeta,
+    WeightSource,
+    WeightTransferTrainerFactory,
+)
+from vllm.distributed.weight_transfer.ipc_engine import IPCTrainerInitInfo
+from vllm.distributed.weight_transfer.nccl_engine import NCCLTrainerInitInfo
+
+from r2dist.sync.broadcast import free_endpoint
+from r2dist.sync.client import RolloutClient
+from r2dist.sync.senders import SenderSpec
+from r2dist.sync.source import ModelWeights
+
+
+class Zero3Source(WeightSource):
+    """vLLM's ``WeightSource`` over r2dist's ``ModelWeights``: every rank owns every
+    parameter (``owners=None``), and ``iter_full`` gathers one bucket at a time."""
+
+    def __init__(self, weights: ModelWeights):
+        self.weights = weights
+
+    @cached_property
+    def metadata(self) -> list[ParamMeta]:
+        return [ParamMeta(name, dtype, shape) for name, shape, dtype in self.weights.metadata]
+
+    def iter_full(self) -> Iterator[tuple[str, torch.Tensor]]:
+        return self.weights.iter_full()
+
+
+def trainer_init_info(spec: SenderSpec):
+    """The backend's ``TrainerInitInfo`` (rank 0 opens the NCCL endpoint)."""
+    bucket_bytes = int(spec.bucket_mb * 2**20)
+    if spec.backend == "ipc":
+        return IPCTrainerInitInfo(rank=spec.rank, packed=True, packed_buffer_size_bytes=bucket_bytes)
+    host, port = free_endpoint() if spec.rank == 0 else ("", 0)
+    return NCCLTrainerInitInfo(
+        master_address=host,
+        master_port=port,
+        world_size=1 + spec.num_engines * spec.ranks_per_engine,
+        rank=spec.rank,
+        packed=True,
+        packed_buffer_size_bytes=bucket_bytes,
+    )
+
+
+class VLLMSender:
+    """A vLLM trainer engine with r2dist's client (which stamps the version)."""
+
+    def __init__(self, spec: SenderSpec, client: RolloutClient, source: ModelWeights):
+        self.client = client
+        self.engine = WeightTransferTrainerFactory.trainer_init(
+            trainer_init_info(spec), client=client, source=Zero3Source(source)
+        )
+
+    def send_weights(self) -> None:
+        self.engine.send_weights()
+
+    def shutdown(self) -> None:
+        self.engine.shutdown()
+
+
+def vllm_sender(spec: SenderSpec, client: RolloutClient, source: ModelWeights) -> VLLMSender:
+    return VLLMSender(spec, client, source)
