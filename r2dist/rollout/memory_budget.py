@@ -26,7 +26,7 @@ GIB = 2**30
 H100_80GB_GIB = 79.6  # what CUDA reports on an H100 80GB (81559 MiB)
 CUDA_OVERHEAD_GIB = 3.0  # context, NCCL buffers, allocator fragmentation, per process group
 VLLM_RESERVE_GIB = 3.0  # vLLM's profiled activation peak + CUDA graphs (7B-class)
-VLLM_ASLEEP_GIB = 1.0  # what a level-1 sleeping engine keeps (context, graph pools)
+VLLM_ASLEEP_GIB = 1.0  # what a sleeping engine keeps on the GPU (context, graph pools)
 DS_SUB_GROUP = 1e9  # DeepSpeed stage3 sub_group_size: fp32 grads are made per sub-group
 DS_MAX_LIVE = 1e9  # DeepSpeed stage3_max_live_parameters
 PROMPT_TOKENS = 1536  # image (<= 512 tokens at max_pixels 401408) + the prompt text
