@@ -62,7 +62,7 @@ class ModelConfig:
     max_pixels: int = 401408
     attn_implementation: str = "sdpa"
     gradient_checkpointing: bool = False
-    freeze_vision: bool = False
+    freeze_vision: bool = False  # the vision tower and its merger get no gradient
 
 
 @dataclass
@@ -82,7 +82,7 @@ class RolloutConfig:
 
 @dataclass
 class RewardConfig:
-    """Physics-grounded accuracy reward + format reward (SPEC §4)."""
+    """Physics-grounded accuracy reward + format reward (docs/method.md §4)."""
 
     lambda_pos: float = 1.0
     lambda_ste: float = 1.0
@@ -106,7 +106,7 @@ class RewardConfig:
 
 @dataclass
 class AlgorithmConfig:
-    """GRPO math (SPEC §3)."""
+    """GRPO math (docs/method.md §3)."""
 
     advantage_std: str = "sample"  # sample | population | none
     kl_estimator: str = "k3"  # k3 | k1 | k2
@@ -130,8 +130,8 @@ class SFTConfig:
     min_lr_ratio: float = 0.1
     warmup_steps: int = 0
     schedule: str = "cosine"  # cosine | constant | linear
-    weight_decay: float = 0.0
-    max_grad_norm: float = 1.0
+    weight_decay: float = 0.0  # AdamW; never on biases and norm weights
+    max_grad_norm: float = 1.0  # 0 = no clipping
 
 
 @dataclass
@@ -145,8 +145,8 @@ class GRPOConfig:
     min_lr_ratio: float = 0.0
     warmup_steps: int = 0
     schedule: str = "cosine"
-    weight_decay: float = 0.01
-    max_grad_norm: float = 5.0
+    weight_decay: float = 0.01  # AdamW; never on biases and norm weights
+    max_grad_norm: float = 5.0  # 0 = no clipping
     log_samples_every: int = 10  # wandb table of sampled responses
 
 
@@ -158,7 +158,6 @@ class LearnerConfig:
     zero_stage: int = 3
     num_ranks: int = 1
     offload_optimizer: bool = False
-    optimizer: str = "adamw"
 
 
 @dataclass
@@ -166,7 +165,10 @@ class EvalConfig:
     """Held-out evaluation before and after each stage."""
 
     enabled: bool = True
-    num_samples: int = 200  # 0 = the whole eval split
+    # 0 = the whole eval split; N > 0 = a random subset of N drawn with subset_seed
+    # (size and seed go into metrics.json).
+    num_samples: int = 0
+    subset_seed: int = 0
     protocols: list[str] = field(default_factory=lambda: ["stp3", "uniad", "autodrive_r2"])
     max_new_tokens: int = 4096
     batch_size: int = 16

@@ -1,8 +1,10 @@
 """The r2dist command line: ``python -m r2dist.launch recipe=NAME_OR_PATH [key=value ...]``.
 
-Resolves the recipe and overrides into one ``Config``, saves it as
-``OUTPUT_DIR/config.yaml`` and runs the stages. Configuration mistakes end with
-one ``error:`` line and exit status 2, never a traceback.
+Resolves the recipe and overrides into one ``Config``, checks every value
+(``r2dist.validate``) and runs the stages, which save it as
+``OUTPUT_DIR/config.yaml``. Configuration mistakes, and output directories or
+checkpoints a run cannot use safely, end with one ``error:`` line and exit
+status 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -13,10 +15,10 @@ import os
 import shlex
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from r2dist.data.io import DatasetError
-from r2dist.recipes import RecipeError, available_recipes, load_config, save_config
+from r2dist.recipes import RecipeError, available_recipes, config_text, load_config
+from r2dist.train.errors import RunError
 
 USAGE = """\
 usage: python -m r2dist.launch recipe=NAME_OR_PATH [key=value ...] [--dry-run]
@@ -24,7 +26,7 @@ usage: python -m r2dist.launch recipe=NAME_OR_PATH [key=value ...] [--dry-run]
   recipe=NAME_OR_PATH  a recipe name (below; more from $R2DIST_RECIPES) or a YAML file
   key=value            dotted overrides, values in YAML: grpo.steps=10 stages=[sft]
                        reward.use_tem=false resume=auto
-  --dry-run            resolve, write OUTPUT_DIR/config.yaml, print it; do not train
+  --dry-run            resolve and check the config, print it; write nothing, train nothing
   -h, --help           this message
 
 recipes: {recipes}
@@ -77,17 +79,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         recipe, overrides, dry_run = _split(args)
         cfg = load_config(recipe, overrides)
-        output_dir = Path(cfg.output_dir).expanduser()
-        output_dir.mkdir(parents=True, exist_ok=True)
-        save_config(cfg, output_dir / "config.yaml")
         if dry_run:
-            print((output_dir / "config.yaml").read_text(), end="")
+            print(config_text(cfg), end="")
             return 0
         quiet_libraries()
         from r2dist.train import pipeline  # lazy: the CLI's errors need no training stack
 
         result = pipeline.run(cfg)
-    except (RecipeError, DatasetError, FileNotFoundError) as exc:
+    except (RecipeError, DatasetError, RunError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

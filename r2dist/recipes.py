@@ -4,7 +4,9 @@ A recipe lists only what it changes from the defaults in ``Config``; it may
 ``extends: other`` (a chain, cycles refused). Dotted ``key=value`` overrides
 come last. Every value is checked as it is applied, leaf by leaf, so an error
 names the exact key and the file (or override) that set it; a typo gets a
-close-match suggestion instead of being silently ignored.
+close-match suggestion instead of being silently ignored. The resolved config
+then goes through ``r2dist.validate`` (choices, ranges, cross-field rules),
+which names the same origin for every key.
 
 Local paths come out absolute (``absolute_paths``): the driver resolves them
 once against its working directory, so actors on other nodes (or in another
@@ -27,39 +29,12 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 import r2dist
-from r2dist.rehearsal import REHEARSAL_LAYER
 from r2dist.config import Config
+from r2dist.rehearsal import REHEARSAL_LAYER
+from r2dist.validate import RecipeError, shown, validate
 
 RECIPES_ENV = "R2DIST_RECIPES"
 _SUFFIXES = (".yaml", ".yml")
-
-# The allowed values of every enumerated field; for list fields, of each item.
-CHOICES: dict[str, tuple[Any, ...]] = {
-    "runtime": ("local", "ray"),
-    "stages": ("sft", "grpo"),
-    "data.source": ("synthetic", "disk"),
-    "data.cot_style": ("full", "brief", "no_structure", "no_reflection", "none"),
-    "data.prompt_style": ("paper", "brief"),
-    "model.dtype": ("float32", "bfloat16"),
-    "model.attn_implementation": ("sdpa", "eager", "flash_attention_2"),
-    "rollout.engine": ("hf", "vllm"),
-    "reward.transform": ("inv", "exp", "neg"),
-    "reward.steering": ("heading", "bicycle"),
-    "algorithm.advantage_std": ("sample", "population", "none"),
-    "algorithm.kl_estimator": ("k3", "k1", "k2"),
-    "algorithm.loss_agg": ("seq-mean-token-mean", "token-mean", "seq-mean-token-sum-norm"),
-    "sft.schedule": ("cosine", "constant", "linear"),
-    "grpo.schedule": ("cosine", "constant", "linear"),
-    "learner.backend": ("deepspeed", "torch"),
-    "learner.zero_stage": (0, 1, 2, 3),
-    "eval.protocols": ("stp3", "uniad", "autodrive_r2"),
-    "logging.wandb_mode": ("offline", "online", "disabled"),
-}
-
-
-class RecipeError(ValueError):
-    """A recipe or override that cannot make a valid ``Config``; the message says why."""
-
 
 def recipe_dirs() -> list[Path]:
     """Directories searched for recipe names: ``$R2DIST_RECIPES`` entries first, then the repo's."""
@@ -96,8 +71,7 @@ def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
         problem = str(exc).splitlines()[0]
         raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
     assert isinstance(result, Config)
-    _check_choices(result, origin)
-    return absolute_paths(result)
+    return validate(absolute_paths(result), origin)
 
 
 def _asks_rehearsal(layers: Sequence[tuple[str, dict[str, Any]]]) -> bool:
@@ -157,12 +131,17 @@ def config_to_dict(cfg: Config) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+def config_text(cfg: Config) -> str:
+    """The resolved config as YAML; it loads back as a recipe to the same ``Config``."""
+    text = yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=False)
+    return "# resolved r2dist config: every value, defaults included\n" + text
+
+
 def save_config(cfg: Config, path: str | Path) -> None:
-    """Write the resolved config; the file loads back as a recipe to the same ``Config``."""
+    """Write ``config_text(cfg)`` to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=False)
-    path.write_text("# resolved r2dist config: every value, defaults included\n" + text)
+    path.write_text(config_text(cfg))
 
 
 # --- finding and reading recipe files ----------------------------------------------------------
@@ -258,7 +237,7 @@ def _override_layers(overrides: Sequence[str]) -> Iterator[tuple[str, dict[str, 
         yield f"override '{item}'", layer
 
 
-# --- checking keys, types and choices ---------------------------------------------------------
+# --- checking keys and types ---------------------------------------------------------
 
 
 def _fields(section: type) -> dict[str, Any]:
@@ -291,10 +270,6 @@ def _type_name(kind: Any) -> str:
     return kind.__name__ if isinstance(kind, type) and not typing.get_args(kind) else str(kind)
 
 
-def _shown(value: Any) -> str:
-    return "null" if value is None else repr(value)
-
-
 def _leaves(
     layer: Mapping[str, Any], section: type, prefix: str, source: str
 ) -> Iterator[tuple[str, Any]]:
@@ -309,7 +284,7 @@ def _leaves(
             if value is None:  # an emptied section (all its lines commented out)
                 continue
             if not isinstance(value, Mapping):
-                raise RecipeError(f"key '{key}' in {source} is a section; got {_shown(value)}")
+                raise RecipeError(f"key '{key}' in {source} is a section; got {shown(value)}")
             yield from _leaves(value, kind, f"{key}.", source)
         elif isinstance(value, Mapping):
             raise RecipeError(f"key '{key}' in {source} expects {_type_name(kind)}, got a mapping")
@@ -331,28 +306,5 @@ def _apply(cfg: DictConfig, key: str, value: Any, source: str) -> None:
     except OmegaConfBaseException:
         expected = _type_name(_field_type(key))
         raise RecipeError(
-            f"key '{key}' in {source} expects {expected}, got {_shown(value)}"
+            f"key '{key}' in {source} expects {expected}, got {shown(value)}"
         ) from None
-
-
-def _lookup(cfg: Config, key: str) -> Any:
-    value: Any = cfg
-    for part in key.split("."):
-        value = getattr(value, part)
-    return value
-
-
-def _check_choices(cfg: Config, origin: Mapping[str, str]) -> None:
-    """Refuse a value of an enumerated field outside its table entry in ``CHOICES``."""
-    for key, allowed in CHOICES.items():
-        value = _lookup(cfg, key)
-        for item in value if isinstance(value, list) else [value]:
-            if item in allowed:
-                continue
-            source = origin.get(key, "the defaults")
-            listing = ", ".join(repr(a) for a in allowed)
-            close = difflib.get_close_matches(str(item), [str(a) for a in allowed], n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            raise RecipeError(
-                f"key '{key}' in {source} must be one of {listing}; got {item!r}{hint}"
-            )

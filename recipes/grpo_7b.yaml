@@ -1,4 +1,4 @@
-# Stage 2 of the paper (SPEC §3): GRPO with the physics-grounded reward, the
+# Stage 2 of the paper (docs/method.md §3): GRPO with the physics-grounded reward, the
 # paper's hyperparameters (and those of the authors' released run script),
 # 8 GPUs under Ray: vLLM rollout, DeepSpeed ZeRO-3 learner.
 # First sft_7b (it writes outputs/sft_7b/models/sft), then this recipe starts there:
@@ -31,14 +31,14 @@ rollout:
   engine: vllm
   num_workers: 8  # ours: one engine per GPU, colocated with a learner rank
   tensor_parallel_size: 1
-  gpu_memory_utilization: 0.4  # ours: beside the learner's resident ~34 GiB (docs/gpu.md)
+  gpu_memory_utilization: 0.4  # ours: beside the learner's resident ZeRO-3 state (20.3 GiB, docs/gpu.md)
   group_size: 6  # G
   temperature: 1.0
   top_p: 0.95
   max_new_tokens: 4096
   sleep_when_idle: true  # ours: free vLLM memory while the learner trains
 reward:
-  transform: inv  # r_acc = 1 / (1 + P), see SPEC §4
+  transform: inv  # r_acc = 1 / (1 + P), see docs/method.md §4
   num_workers: 8  # ours: the batch's 48 answers scored in parallel, 6 per CPU actor
 algorithm:
   advantage_std: sample
@@ -72,7 +72,7 @@ checkpoint:
   every_n_steps: 50
   keep_last: 2
 
-# Ablations of the paper (SPEC §3), as override lines (add an output_dir each):
+# Ablations of the paper (docs/method.md §3), as override lines (add an output_dir each):
 # without each reward term:
 #   python -m r2dist.launch recipe=grpo_7b reward.use_pos=false output_dir=outputs/grpo_7b_no_pos
 #   python -m r2dist.launch recipe=grpo_7b reward.use_ste=false output_dir=outputs/grpo_7b_no_ste

@@ -1,5 +1,5 @@
 # grpo_7b with the reward of the authors' released training code instead of
-# the paper's text (SPEC §4), as far as the config can say it.
+# the paper's text (docs/method.md §4), as far as the config can say it.
 #   python -m r2dist.launch recipe=released_reward model.name_or_path=outputs/sft_7b/checkpoints/step_375
 #
 # Expressed here: weights (pos 1, ste 0, vel 1, tem 1) and r_acc = 1 / (1 + P)

@@ -375,6 +375,51 @@ def test_token_logprobs_and_entropy_hand_case():
     )
 
 
+@pytest.mark.parametrize("temperature", [1.0, 0.5])
+def test_tempered_logprobs_kl_and_entropy_hand_case(temperature):
+    # V = 3. Policy logits z = [ln 4, ln 2, 0], reference logits r = [ln 2, ln 2, 0];
+    # the sampled token is 0. softmax(z / T) with z / T = ln(4^(1/T)), ...:
+    #   T = 1:   p = [4, 2, 1] / 7,    q = [2, 2, 1] / 5
+    #   T = 0.5: p = [16, 4, 1] / 21,  q = [4, 4, 1] / 9
+    # so log p(0) = ln 4/7 (T = 1), ln 16/21 (T = 0.5); log q(0) = ln 2/5, ln 4/9.
+    # k3 with d = log q - log p: exp(d) - d - 1, where
+    #   T = 1:   exp(d) = (2/5) / (4/7) = 7/10  -> k3 = 7/10 - ln(7/10) - 1   ~ 0.05667
+    #   T = 0.5: exp(d) = (4/9) / (16/21) = 7/12 -> k3 = 7/12 - ln(7/12) - 1 ~ 0.12233
+    # Entropy of p: H = ln S - sum_v p_v ln w_v for p = w / S:
+    #   T = 1:   ln 7 - (4 ln 4 + 2 ln 2) / 7   = ln 7 - 10 ln 2 / 7  ~ 0.95570
+    #   T = 0.5: ln 21 - (16 ln 16 + 4 ln 4) / 21 = ln 21 - 24 ln 2 / 7 ~ 0.66802
+    hand = {
+        1.0: (math.log(4 / 7), math.log(2 / 5), 7 / 10, math.log(7) - 10 * math.log(2) / 7),
+        0.5: (math.log(16 / 21), math.log(4 / 9), 7 / 12, math.log(21) - 24 * math.log(2) / 7),
+    }
+    logp_want, ref_want, ratio, h_want = hand[temperature]
+    z = t([[[math.log(4.0), math.log(2.0), 0.0]]])
+    r = t([[[math.log(2.0), math.log(2.0), 0.0]]])
+    token = torch.tensor([[0]])
+    logp = token_logprobs(z, token, temperature)
+    ref = token_logprobs(r, token, temperature)
+    assert logp.item() == pytest.approx(logp_want, abs=1e-6)
+    assert ref.item() == pytest.approx(ref_want, abs=1e-6)
+    k3 = kl_penalty(logp, ref, "k3").item()
+    assert k3 == pytest.approx(ratio - math.log(ratio) - 1, abs=1e-6)
+    assert k3 == pytest.approx({1.0: 0.05667, 0.5: 0.12233}[temperature], abs=1e-5)
+    assert entropy_from_logits(z, temperature).item() == pytest.approx(h_want, abs=1e-6)
+    assert h_want == pytest.approx({1.0: 0.95570, 0.5: 0.66802}[temperature], abs=1e-5)
+
+
+def test_tempered_logprobs_gradient_and_bad_temperature():
+    gen = torch.Generator().manual_seed(4)
+    logits = torch.randn(2, 3, 5, dtype=torch.float64, generator=gen).requires_grad_()
+    targets = torch.randint(0, 5, (2, 3), generator=gen)
+    ours = token_logprobs(logits, targets, 0.6)
+    ref = torch.log_softmax(logits / 0.6, -1).gather(-1, targets[..., None]).squeeze(-1)
+    (g1,) = torch.autograd.grad(ours.sum(), logits)
+    (g2,) = torch.autograd.grad(ref.float().sum(), logits)
+    assert torch.allclose(ours, ref.float(), atol=1e-6) and torch.allclose(g1, g2, atol=1e-6)
+    with pytest.raises(ValueError, match="temperature must be > 0"):
+        token_logprobs(logits, targets, 0.0)
+
+
 def test_token_logprobs_match_log_softmax_with_gradient():
     gen = torch.Generator().manual_seed(2)
     logits = torch.randn(3, 4, 11, generator=gen).requires_grad_()

@@ -21,6 +21,7 @@ from r2dist.data.io import (
     sample_from_json,
 )
 from r2dist.data.schema import EgoState, Sample
+from r2dist.data.validate import MAX_DISTANCE_M
 
 
 def make_sample(sid: str = "s0", speed: float = 5.0) -> Sample:
@@ -216,7 +217,7 @@ def test_not_a_dataset_and_empty(tmp_path: Path) -> None:
         load_dataset(tmp_path)
 
 
-finite = st.floats(-1e6, 1e6, allow_nan=False)
+finite = st.floats(-MAX_DISTANCE_M, MAX_DISTANCE_M, allow_nan=False)  # the physical bound
 
 
 @settings(max_examples=50, deadline=None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -116,8 +117,69 @@ def test_smoke_writes_summary_metrics_checkpoints_and_wandb(reference_run: Path)
 
 def test_rerun_with_resume_auto_does_nothing_more(reference_run: Path, cache: Path):
     before = (reference_run / "metrics.jsonl").read_text()
-    run_smoke(reference_run, cache)
+    proc = run_smoke(reference_run, cache)
     assert (reference_run / "metrics.jsonl").read_text() == before
+    assert f"note: every phase of the run in {reference_run} is done" in proc.stderr
+
+
+def _rows(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def _same_weights(a: Path, b: Path) -> None:
+    wa, wb = final_weights(a), final_weights(b)
+    assert wa.keys() == wb.keys()
+    for name in wa:
+        assert torch.equal(wa[name], wb[name]), name
+
+
+def test_resume_path_continues_another_runs_grpo_checkpoint_with_its_reference(
+    tmp_path, cache, four_step_run
+):
+    out = tmp_path / "fresh"
+    checkpoint = four_step_run / "checkpoints" / "step_6"  # GRPO step 2 of 4
+    run_smoke(out, cache, "grpo.steps=4", f"resume={checkpoint}")
+    expected = json.loads((four_step_run / "summary.json").read_text())
+    # Base and SFT were that run's: not redone, so not evaluated again either.
+    assert json.loads((out / "summary.json").read_text()) == {"stages": {"grpo": expected["stages"]["grpo"]}}
+    _same_weights(out, four_step_run)  # same steps 7 and 8, against the same KL reference
+    assert sorted(p.name for p in (out / "models").iterdir()) == ["grpo"]  # no SFT trained here
+    assert [r["step"] for r in _rows(out)] == [7, 8] and not any("sft/loss" in r for r in _rows(out))
+    origin = json.loads((out / "run_state.json").read_text())["origin"]
+    assert origin == {"checkpoint": str(checkpoint), "reference": str(four_step_run / "models" / "sft")}
+
+
+def test_resume_path_in_its_own_finished_run_goes_back_there(tmp_path, cache, four_step_run):
+    out = tmp_path / "copy"
+    shutil.copytree(four_step_run, out, symlinks=True)
+    before = _rows(out)
+    proc = run_smoke(out, cache, "grpo.steps=4", f"resume={out / 'checkpoints' / 'step_6'}")
+    assert "every phase" not in proc.stderr  # it did not silently do nothing
+    after = _rows(out)
+    assert [r["step"] for r in after] == [r["step"] for r in before] == list(range(9))
+    for old, new in zip(before, after, strict=True):  # steps 7 and 8 logged again, once each
+        assert new.keys() == old.keys()
+        assert new.get("reward/total/mean") == old.get("reward/total/mean")
+    assert after[-1]["time"] > before[-1]["time"]
+    assert json.loads((out / "summary.json").read_text()) == json.loads(
+        (four_step_run / "summary.json").read_text()
+    )
+    _same_weights(out, four_step_run)
+
+
+def test_resume_none_starts_afresh_and_deletes_only_the_runs_files(tmp_path, cache, reference_run):
+    out = tmp_path / "copy"
+    shutil.copytree(reference_run, out, symlinks=True)
+    (out / "notes.txt").write_text("mine")
+    stale = out / "checkpoints" / "step_99"  # a newer checkpoint resume=auto would take
+    shutil.copytree(sorted((out / "checkpoints").glob("step_*"))[-1], stale)
+    run_smoke(out, cache, "resume=none")
+    assert (out / "notes.txt").read_text() == "mine" and not stale.exists()
+    assert json.loads((out / "summary.json").read_text()) == json.loads(
+        (reference_run / "summary.json").read_text()
+    )
+    assert [r["step"] for r in _rows(out)] == [r["step"] for r in _rows(reference_run)]
+    _same_weights(out, reference_run)
 
 
 @pytest.mark.parametrize(
@@ -138,7 +200,4 @@ def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, cache, four_step
     resumed = json.loads((out / "summary.json").read_text())
     expected = json.loads((four_step_run / "summary.json").read_text())
     assert resumed == expected
-    a, b = final_weights(out), final_weights(four_step_run)
-    assert a.keys() == b.keys()
-    for name in a:
-        assert torch.equal(a[name], b[name]), name
+    _same_weights(out, four_step_run)

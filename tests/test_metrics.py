@@ -63,11 +63,12 @@ def test_headings_carry_over_short_segments() -> None:
 
 
 def test_bicycle_steering_hand_value_and_carry() -> None:
-    # segment 1 (2, 2): dtheta = pi/4, ds = 2 sqrt 2: delta = atan(2.588 (pi/4) / 2.828) = 0.6226;
-    # segment 2 (0, 0.01) is short: carries 0.6226; segment 3 (2, 2) turns 0 from pi/4: 0
+    # segment 1 (2, 2) leaves the initial tangent by dtheta = pi/4 over half its length
+    # ds / 2 = sqrt 2: delta = atan(2.588 (pi/4) / 1.414) = 0.9629 (the vertex curvature);
+    # segment 2 (0, 0.01) is short: carries 0.9629; segment 3 (2, 2) turns 0 from pi/4: 0
     traj = np.array([[[2, 2], [2, 2.01], [4, 4.01], [6, 6.01], [8, 8.01], [10, 10.01]]])
     delta = kin.bicycle_steering(traj, 2.588, EPS)[0]
-    first = math.atan(2.588 * (math.pi / 4) / (2 * math.sqrt(2)))
+    first = math.atan(2.588 * (math.pi / 4) / math.sqrt(2))
     np.testing.assert_allclose(delta[:3], [first, first, 0.0], atol=1e-12)
 
 
@@ -145,7 +146,7 @@ def test_l2_protocols_on_linear_errors() -> None:
     expected = [1.25, 77 / 48, 11.15 / 6]
     assert [r2["l2_1s"], r2["l2_2s"], r2["l2_3s"]] == pytest.approx(expected)
     assert r2["l2_avg"] == pytest.approx(sum(expected) / 3)
-    # SPEC §5: about 0.83 / 0.64 / 0.53 of stp3 for linearly growing errors
+    # docs/method.md §5: about 0.83 / 0.64 / 0.53 of stp3 for linearly growing errors
     assert [r2["l2_1s"] / 1.5, r2["l2_2s"] / 2.5, r2["l2_3s"] / 3.5] == pytest.approx(
         [0.83, 0.64, 0.53], abs=0.005
     )

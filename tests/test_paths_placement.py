@@ -62,7 +62,8 @@ def test_the_default_cache_dir_has_its_home_expanded(elsewhere: Path) -> None:
 
 @pytest.mark.parametrize("word", ["auto", "none", ""])
 def test_resume_words_and_empty_paths_stay(elsewhere: Path, word: str) -> None:
-    cfg = load_config("local", [f"resume={word}", "output_dir=", "data.train_path="])
+    # (load_config refuses an empty output_dir: tests/test_guard_rails.py)
+    cfg = absolute_paths(Config(output_dir="", resume=word))
     assert (cfg.resume, cfg.output_dir, cfg.data.train_path) == (word, "", "")
 
 
@@ -104,16 +105,15 @@ def test_a_saved_config_loads_to_the_same_paths_from_another_directory(
     assert load_config(str(elsewhere / "runs" / "g" / "config.yaml")) == cfg
 
 
-def test_dry_run_shows_and_records_absolute_paths(
+def test_dry_run_shows_absolute_paths_and_writes_nothing(
     elsewhere: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     args = ["recipe=smoke", "output_dir=rel/run", "data.cache_dir=rel/cache", "--dry-run"]
     assert launch.main(args) == 0
     printed = yaml.safe_load(capsys.readouterr().out)
-    saved = yaml.safe_load((elsewhere / "rel" / "run" / "config.yaml").read_text())
-    for shown in (printed, saved):
-        assert shown["output_dir"] == str(elsewhere / "rel" / "run")
-        assert shown["data"]["cache_dir"] == str(elsewhere / "rel" / "cache")
+    assert printed["output_dir"] == str(elsewhere / "rel" / "run")
+    assert printed["data"]["cache_dir"] == str(elsewhere / "rel" / "cache")
+    assert not (elsewhere / "rel").exists()  # a dry run writes nothing
 
 
 # --- the 8-GPU recipes ------------------------------------------------------------------------

@@ -17,10 +17,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from r2dist.config import Config, RewardConfig
-from r2dist.sync.buckets import plan_buckets
 from r2dist.runtime.placement import layout
 from r2dist.runtime.reward_pool import floor_batch
 from r2dist.sync.broadcast import SyncGroup, pull_weights, push_weights
+from r2dist.sync.buckets import plan_buckets
 from r2dist.sync.source import sync_plan
 from r2dist.workers.distributed import micro_slices, rows_or_dummy, saved_state_ranks, shard
 

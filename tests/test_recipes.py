@@ -18,7 +18,6 @@ import r2dist
 from r2dist import launch
 from r2dist.config import Config
 from r2dist.recipes import (
-    CHOICES,
     RecipeError,
     absolute_paths,
     available_recipes,
@@ -26,6 +25,7 @@ from r2dist.recipes import (
     load_config,
     save_config,
 )
+from r2dist.validate import RANGES, choices
 
 RECIPES = Path(r2dist.__file__).resolve().parent.parent / "recipes"
 ALL_YAML = sorted(p for p in RECIPES.rglob("*") if p.suffix in (".yaml", ".yml"))
@@ -135,14 +135,19 @@ def test_smoke_extends_local() -> None:
     assert (smoke.learner.backend, local.learner.backend) == ("deepspeed", "torch")
 
 
-def test_choices_table_names_real_keys_and_admits_the_defaults() -> None:
+def test_choices_and_ranges_name_real_keys_and_admit_the_defaults() -> None:
     cfg = Config()
-    for key, allowed in CHOICES.items():
+    for key, allowed in choices().items():
         value = cfg
         for part in key.split("."):
             value = getattr(value, part)
         for item in value if isinstance(value, list) else [value]:
             assert item in allowed, key
+    for key, rule in RANGES.items():
+        value = cfg
+        for part in key.split("."):
+            value = getattr(value, part)
+        assert rule.test(value), key
 
 
 # --- extends and overrides --------------------------------------------------------------------
@@ -188,7 +193,7 @@ def test_overrides_of_each_type() -> None:
             "model.name_or_path=Qwen/Qwen2.5-VL-3B-Instruct",
             "stages=[sft]",
             "eval.protocols=[stp3, uniad]",
-            "resume=",
+            "logging.run_name=",
             "output_dir=/tmp/x y",
             "eval.max_new_tokens=${rollout.max_new_tokens}",
             "rollout.max_new_tokens=50",
@@ -198,7 +203,7 @@ def test_overrides_of_each_type() -> None:
     assert (cfg.grpo.steps, cfg.grpo.lr, cfg.reward.use_tem) == (13, 1e-6, False)
     assert cfg.model.name_or_path == "Qwen/Qwen2.5-VL-3B-Instruct"
     assert (cfg.stages, cfg.eval.protocols) == (["sft"], ["stp3", "uniad"])
-    assert (cfg.resume, cfg.output_dir, cfg.eval.max_new_tokens) == ("", "/tmp/x y", 50)
+    assert (cfg.logging.run_name, cfg.output_dir, cfg.eval.max_new_tokens) == ("", "/tmp/x y", 50)
 
 
 def test_saved_config_loads_back_to_the_same_config(tmp_path: Path) -> None:
@@ -210,10 +215,10 @@ def test_saved_config_loads_back_to_the_same_config(tmp_path: Path) -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(
-    steps=st.integers(min_value=0, max_value=10**6),
+    steps=st.integers(min_value=1, max_value=10**6),
     lr=st.floats(min_value=1e-9, max_value=1.0),
     flag=st.booleans(),
-    stages=st.lists(st.sampled_from(["sft", "grpo"]), max_size=3),
+    stages=st.sampled_from([["sft"], ["grpo"], ["sft", "grpo"]]),  # the valid stage lists
 )
 def test_override_values_arrive_typed(steps: int, lr: float, flag: bool, stages: list[str]) -> None:
     overrides = [
@@ -346,12 +351,13 @@ def test_cli_help_lists_recipes(capsys: pytest.CaptureFixture[str]) -> None:
     assert "grpo_7b" in out and "smoke" in out
 
 
-def test_cli_dry_run_saves_the_resolved_config(
+def test_cli_dry_run_prints_the_resolved_config_and_writes_nothing(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out_dir = tmp_path / "run"
     args = ["recipe=smoke", f"output_dir={out_dir}", "grpo.steps=3", "--dry-run"]
     assert launch.main(args) == 0
-    saved = load_config(str(out_dir / "config.yaml"))
-    assert saved == load_config("smoke", [f"output_dir={out_dir}", "grpo.steps=3"])
-    assert "steps: 3" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "steps: 3" in printed and not out_dir.exists()
+    saved = _write(tmp_path / "printed.yaml", printed)
+    assert load_config(str(saved)) == load_config("smoke", [f"output_dir={out_dir}", "grpo.steps=3"])

@@ -78,8 +78,12 @@ def test_each_term_switches_off(term: str) -> None:
 
 def test_bicycle_steering() -> None:
     rb = score([respond(PRED)], RewardConfig(steering="bicycle"))
-    # delta_6 = atan(L * dtheta / ds) = atan(2.588 * (pi/4) / sqrt(2)) = 0.9629202; GT deltas 0
-    delta = math.atan(2.588 * (PI / 4) / math.sqrt(2))
+    # delta_k = atan(L * kappa_k), kappa_k = dtheta_k / ((ds_{k-1} + ds_k) / 2), the vertex
+    # curvature where segment k starts. Segment 6 (1, 1) turns pi/4 from segment 5 (1, 0),
+    # over (1 + sqrt(2)) / 2 of path: delta_6 = atan(2.588 * (pi/4) / 1.2071068) = 1.0348962.
+    # (It was atan(2.588 * (pi/4) / sqrt(2)) = 0.9629202 when dtheta was divided by ds_6
+    # alone, which also gave a constant-radius turn half its angle at step 1.) GT deltas 0.
+    delta = math.atan(2.588 * (PI / 4) / ((1 + math.sqrt(2)) / 2))
     assert rb.r_ste[0] == pytest.approx(delta**2 / 6)
     # r_tem: (delta_6 - delta_5)^2 / 6 + the unchanged speed part (2 sqrt(2) - 2)^2 / 6
     assert rb.r_tem[0] == pytest.approx(delta**2 / 6 + (2 * math.sqrt(2) - 2) ** 2 / 6)

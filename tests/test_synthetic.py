@@ -5,6 +5,9 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +70,15 @@ def test_same_seed_gives_identical_bytes_and_loads(tmp_path: Path) -> None:
     assert {s.meta["scenario"] for s in ds} == set(KINDS)  # 12 kinds round-robin
     assert all(s.meta["source"] == "synthetic" for s in ds)
     assert ds.load_image(ds[0]).size == (112, 112)
+
+
+def test_same_bytes_across_processes_and_hash_seeds(tmp_path: Path) -> None:
+    """Two fresh interpreters with different PYTHONHASHSEED write the same files."""
+    code = "import sys; from r2dist.data.synthetic import generate_dataset; generate_dataset(sys.argv[1], 6, seed=3)"
+    for name, hash_seed in (("p1", "1"), ("p2", "987")):
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / name)], env=env, check=True)
+    assert _hash_dir(tmp_path / "p1") == _hash_dir(tmp_path / "p2")
 
 
 def test_current_state_at_origin_and_history_times(by_kind) -> None:

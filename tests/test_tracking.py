@@ -72,8 +72,10 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
 
     with Tracker(cfg, out) as resumed:  # a resume continues the same run
         assert resumed.wandb_run.id == run_id
-        resumed.log({keys.ACTOR_KL: 0.25}, step=0)  # a restarted step counter is kept too
-    assert [line["step"] for line in _lines(out / "metrics.jsonl")] == [0, 1, 0]
+        resumed.log({keys.ACTOR_KL: 0.25}, step=0)  # a step logged again merges into its line
+    lines = _lines(out / "metrics.jsonl")
+    assert [line["step"] for line in lines] == [0, 1]
+    assert (lines[0]["actor/kl"], lines[0]["reward/r_pos/mean"]) == (0.25, 0.25)
     runs = _offline_runs(out)
     assert len(runs) == 2 and all(f"-{run_id}" in run.name for run in runs)
     (resumed_log,) = {*runs[0].glob("*.wandb"), *runs[1].glob("*.wandb")} - {history_file}

@@ -43,8 +43,6 @@ from r2dist.sync.buckets import (
     pack,
     plan_buckets,
     plan_for,
-    receive_buckets,
-    send_buckets,
     unpack,
 )
 
@@ -154,79 +152,52 @@ def test_a_sync_must_be_newer_than_the_loaded_weights() -> None:
             check_version(stale, 2)
 
 
-class Loopback:
-    """A broadcast stream recorded on send and replayed on receive, in one process."""
-
-    def __init__(self) -> None:
-        self.sent: list[torch.Tensor] = []
-
-    def send(self, t: torch.Tensor) -> None:
-        self.sent.append(t.clone())
-
-    def receive(self, t: torch.Tensor) -> None:
-        t.copy_(self.sent.pop(0))
-
-
-def test_an_out_of_step_sync_is_drained_and_refused_without_loading() -> None:
-    named = {"a": torch.ones(4), "b": torch.zeros(4), "c": torch.full((4,), 3.0)}
-    plan = plan_for(named.items(), bucket_bytes=16)
-    stream = Loopback()
-    send_buckets(named, plan, 3, stream.send)  # the learner is at sync 3
-    loaded = []
-    with pytest.raises(
-        WeightVersionError, match="bucket 0 of sync 2 arrived as bucket 0 of sync 3"
-    ):
-        receive_buckets(plan, 2, stream.receive, loaded.extend, current_version=1)
-    assert loaded == [] and stream.sent == []  # nothing loaded, every bucket drained
-
-
-def test_a_plan_of_other_sizes_is_refused_at_once() -> None:
-    stream = Loopback()
-    send_buckets({"a": torch.ones(4)}, plan_for([("a", torch.ones(4))], 64), 1, stream.send)
-    other = plan_for([("a", torch.ones(8))], 64)
-    with pytest.raises(WeightVersionError, match="bucket 0 has 16 bytes, the plan says 32"):
-        receive_buckets(other, 1, stream.receive, lambda ws: None, current_version=0)
-
-
 GLOO_PEER = """
-import json, sys
-import torch, torch.distributed as dist
-from r2dist.sync.buckets import WeightVersionError, plan_for, receive_buckets, send_buckets
+import json, os, sys
+import torch
+from r2dist.sync.broadcast import SyncGroup, pull_weights, push_weights
+from r2dist.sync.buckets import WeightVersionError
+from r2dist.sync.source import sync_plan
 
-rank, init = int(sys.argv[1]), sys.argv[2]
-dist.init_process_group("gloo", init_method=init, rank=rank, world_size=2)
+rank, port = int(sys.argv[1]), int(sys.argv[2])
+group = SyncGroup("127.0.0.1", port, rank, 2, "gloo", 60.0, local_ip="127.0.0.1")
 
-def broadcast(t):
-    dist.broadcast(t, src=0)
+class Weights(torch.nn.Module):
+    def __init__(self, scale):
+        super().__init__()
+        self.embed = torch.nn.Parameter(torch.arange(12.0).reshape(3, 4) * scale)
+        self.norm = torch.nn.Parameter(torch.full((5,), scale, dtype=torch.bfloat16))
 
-def weights(scale):
-    return {"embed": torch.arange(12.0).reshape(3, 4) * scale,
-            "norm": torch.full((5,), scale, dtype=torch.bfloat16)}
-
-plan = plan_for(weights(1).items(), bucket_bytes=32)
+plan = sync_plan(Weights(1.0), 32 / 2**20)  # 32-byte buckets: one tensor each
 syncs = [(1, 1.0), (1, 9.0), (2, 2.0)]  # the second is stale
 if rank == 0:
     for version, scale in syncs:
-        send_buckets(weights(scale), plan, version, broadcast)
+        push_weights(Weights(scale), plan, version, group)
 else:
     held, loaded, outcomes = {}, 0, []
     for version, _ in syncs:
         try:
-            receive_buckets(plan, version, broadcast, lambda ws: held.update((n, t.clone()) for n, t in ws), loaded)
+            got = pull_weights(group, plan, version, loaded)
+            held.update((n, t.clone()) for n, t in got.items())
             loaded, outcome = version, "ok"
         except WeightVersionError as exc:
             outcome = str(exc)
         outcomes.append(outcome)
     print(json.dumps({"outcomes": outcomes, "held": {k: v.float().tolist() for k, v in held.items()}}))
-dist.destroy_process_group()
+sys.stdout.flush()
+os._exit(0)  # gloo's group destructor aborts at interpreter exit when its peer has gone
 """
 
 
-def test_buckets_over_gloo_refuse_a_stale_sync_and_stay_in_step(tmp_path: Path) -> None:
-    init = f"file://{tmp_path / 'rendezvous'}"
+def test_broadcast_refuses_a_stale_sync_drains_it_and_stays_in_step() -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
     peers = [
         subprocess.Popen(
-            [sys.executable, "-c", GLOO_PEER, str(r), init], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", GLOO_PEER, str(r), str(port)], stdout=subprocess.PIPE, text=True
         )
         for r in (0, 1)
     ]
@@ -427,8 +398,10 @@ def test_gpu_check_runs_its_steps_on_the_cpu(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=900,
     )
     assert out.returncode == 0, out.stderr[-4000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert json.loads((tmp_path / "gpu_check.json").read_text()) == result
+    result = json.loads((tmp_path / "gpu_check.json").read_text())
+    assert json.loads(out.stdout[out.stdout.rfind("\n{") + 1 :]) == result  # printed last
+    assert result["passed"] and result["device"] == "cpu"
+    assert {"generate", "logprobs", "grpo_update", "sync", "sft_step"} <= set(result["phases"])
 
 
 @pytest.mark.gpu

@@ -29,9 +29,12 @@ Held equal (the table's header repeats it):
 - Threads: ``torch.set_num_threads(--threads)`` for the whole process.
 
 What differs is each system's own design: r2dist runs its controller ``grpo_step``
-over the workers ``runtime=local`` builds (by default a DeepSpeed ZeRO-3 learner in a
-world of one, a separate rollout copy re-synced after every update, the old-policy
-log-probs recomputed by a forward of their own); TRL generates with the model it trains.
+over the workers ``runtime=local`` builds (the local recipe's plain-torch learner, a
+separate rollout copy re-synced after every update, and, with one update per batch,
+the old-policy log-probs taken from the update's own forward); TRL generates with the
+model it trains. ``--override learner.backend=deepspeed`` times the ZeRO-3 learner in a
+world of one instead (its engine replaces ``torch.nn.functional.linear`` process-wide,
+so the tool restores the stock one around TRL's steps).
 
 Timing: r2dist's whole ``grpo_step`` (rollout, reward, advantages, old and reference
 log-probs, update, weight sync); TRL's step from ``on_step_begin`` to ``on_step_end``.

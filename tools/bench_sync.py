@@ -68,8 +68,8 @@ def _measure(
     rank: int, group, size: float, bucket_mb: float, reps: int, first_version: int
 ) -> tuple:
     """(bytes, tensors, buckets, {method: [seconds per rep]}) of one model size."""
-    from r2dist.sync.buckets import plan_buckets
     from r2dist.sync.broadcast import Inbox, Staging, pull_weights, push_weights
+    from r2dist.sync.buckets import plan_buckets
 
     flag = torch.zeros(1)
 

@@ -31,7 +31,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", default="template", help="'template' or an endpoint URL")
     p.add_argument("--validator", default="rules", help="'rules' or an endpoint URL (LLM judge)")
     p.add_argument("--workers", type=int, default=1, help="concurrent requests")
-    p.add_argument("--style", default="full", choices=TEMPLATE_STYLES)
+    p.add_argument(
+        "--style",
+        default="full",
+        choices=TEMPLATE_STYLES,
+        help="chain style, one dataset per SFT ablation (a URL teacher writes "
+        f"{', '.join(HTTP_STYLES)}); train such a dataset with data.cot_style=full, "
+        "which keeps each sample's own chain",
+    )
     p.add_argument("--decimals", type=int, default=2)
     p.add_argument("--model", default="Qwen/Qwen2.5-VL-72B-Instruct", help="teacher model")
     p.add_argument("--judge-model", default=None, help="judge model (default: --model)")

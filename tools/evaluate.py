@@ -1,4 +1,4 @@
-"""Evaluate planning predictions on a dataset (SPEC §5).
+"""Evaluate planning predictions on a dataset (docs/method.md §5).
 
     python tools/evaluate.py --dataset DIR --predictions FILE --out OUTDIR \
         [--protocol stp3 --protocol uniad ...] [--exclude-gt-collisions] \

@@ -138,8 +138,8 @@ PIPELINE = [
     "checkpoint.every_n_steps=1000",
     "checkpoint.keep_last=1",
 ]
-# The measurement leg: P prompts x G responses of up to T new tokens; temperature 1 so the
-# engine samples from the model's own distribution; a constant lr large enough that one
+# The measurement leg: P prompts x G responses of up to T new tokens at the recipe's
+# sampling temperature (the engine's and the learner's log-probs are both tempered); a constant lr large enough that one
 # update moves the log-probs well past the tolerance (the sync check needs that).
 MEASURE = {
     "full": {"prompts": 8, "group": 8, "new_tokens": 128, "micro": 16, "eval": 8},
@@ -353,9 +353,10 @@ def capture_sampler(model, torch) -> list:
     return captured
 
 
-def sampler_logprobs(captured: list, responses: list[list[int]], torch) -> list:
-    """log p of each sampled token under the engine's own logits at sampling time."""
-    logits = torch.cat(_pad_steps(captured, torch))
+def sampler_logprobs(captured: list, responses: list[list[int]], torch, temperature: float) -> list:
+    """log p of each sampled token under the engine's own logits at sampling time, at the
+    sampling temperature (the distribution it sampled from, and the learner models)."""
+    logits = torch.cat(_pad_steps(captured, torch)) / temperature
     out = []
     for row, tokens in enumerate(responses):
         ids = torch.tensor(tokens, dtype=torch.long)
@@ -446,6 +447,7 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
     captured = capture_sampler(rollout.engine.model, torch)
     ids = learner.store.ids("train")[:P]
     rows = [i for i in ids for _ in range(G)]
+    temp = cfg.rollout.temperature  # the learner's log-probs are tempered by it
 
     def sample(seed: int, name: str):
         captured.clear()
@@ -455,11 +457,11 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
                 "train",
                 ids,
                 G,
-                SamplingParams(temperature=1.0, top_p=1.0, max_new_tokens=T, seed=seed),
+                SamplingParams(temperature=temp, top_p=1.0, max_new_tokens=T, seed=seed),
             )
             responses = [g.token_ids for group in groups for g in group]
             n[0] = sum(len(r) for r in responses)
-        return responses, sampler_logprobs(captured, responses, torch)
+        return responses, sampler_logprobs(captured, responses, torch, temp)
 
     responses, engine_before = sample(0, "generate")
     batch = GRPOBatch("train", rows, responses)

@@ -1,4 +1,4 @@
-"""Group-relative advantages (SPEC §3): one scalar per response."""
+"""Group-relative advantages (docs/method.md §3): one scalar per response."""
 
 from __future__ import annotations
 

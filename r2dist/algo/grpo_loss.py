@@ -1,4 +1,4 @@
-"""The clipped GRPO objective with a KL penalty to the reference (SPEC §3)."""
+"""The clipped GRPO objective with a KL penalty to the reference (docs/method.md §3)."""
 
 from __future__ import annotations
 

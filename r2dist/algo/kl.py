@@ -1,4 +1,4 @@
-"""Per-token KL estimators between the policy and the frozen reference (SPEC §3).
+"""Per-token KL estimators between the policy and the frozen reference (docs/method.md §3).
 
 Clamping, by design: the log-ratio fed to ``exp`` is always clamped to
 ±MAX_LOG_RATIO (so values and gradients stay finite in float32/bfloat16 for any

@@ -1,8 +1,15 @@
-"""Log-probabilities and entropy from logits, without extra [N, L, V] copies.
+"""Log-probabilities and entropy from logits at the sampling temperature.
 
-Both work in float32: bfloat16 log-probs are too coarse for a PPO ratio. For
-float32 logits nothing of size [N, L, V] is kept besides the logits
-themselves; bfloat16 logits cost one float32 copy.
+Responses are sampled from softmax(z / T), so the policy gradient, the PPO
+ratio and the KL must read log-probs of that same distribution (TRL and verl
+divide the logits by the sampling temperature for the policy, old and
+reference passes). Top-p truncation and suppressed tokens are not modelled,
+as in TRL and verl (see ``r2dist.rollout.hf_engine``).
+
+Both work in float32: bfloat16 log-probs are too coarse for a PPO ratio. At
+T = 1 float32 logits are used as they are, so nothing of size [N, L, V] is
+kept besides the logits themselves; bfloat16 logits, or any other
+temperature, cost one float32 copy.
 """
 
 from __future__ import annotations
@@ -11,22 +18,31 @@ import torch
 from torch import Tensor
 
 
-def token_logprobs(logits: Tensor, targets: Tensor) -> Tensor:
-    """log p(targets) [N, L] from logits [N, L, V]; targets must be valid ids (mask later).
+def tempered(logits: Tensor, temperature: float = 1.0) -> Tensor:
+    """float32 logits / T: the logits of the distribution responses are sampled from."""
+    if not temperature > 0:
+        raise ValueError(f"temperature must be > 0, got {temperature}")
+    logits = logits.float()
+    return logits if temperature == 1.0 else logits / temperature
 
-    logsumexp + gather instead of log_softmax: autograd keeps only the logits
-    and an [N, L] result, and recomputes the softmax in backward.
+
+def token_logprobs(logits: Tensor, targets: Tensor, temperature: float = 1.0) -> Tensor:
+    """log softmax(logits / T)(targets) [N, L] from logits [N, L, V]; targets must be
+    valid ids (mask later).
+
+    logsumexp + gather instead of log_softmax: autograd keeps only the (tempered)
+    logits and an [N, L] result, and recomputes the softmax in backward.
     """
     if logits.shape[:-1] != targets.shape:
         raise ValueError(f"logits {tuple(logits.shape)} and targets {tuple(targets.shape)} differ")
-    logits = logits.float()
-    picked = logits.gather(-1, targets.long().unsqueeze(-1)).squeeze(-1)
-    return picked - torch.logsumexp(logits, dim=-1)
+    z = tempered(logits, temperature)
+    picked = z.gather(-1, targets.long().unsqueeze(-1)).squeeze(-1)
+    return picked - torch.logsumexp(z, dim=-1)
 
 
-def entropy_from_logits(logits: Tensor) -> Tensor:
-    """Entropy [N, L] of the softmax over the last dim: H = logsumexp(z) - sum_v p_v z_v."""
-    logits = logits.float()
-    probs = torch.softmax(logits, dim=-1)
+def entropy_from_logits(logits: Tensor, temperature: float = 1.0) -> Tensor:
+    """Entropy [N, L] of softmax(logits / T) over the last dim: H = logsumexp(z) - sum_v p_v z_v."""
+    z = tempered(logits, temperature)
+    probs = torch.softmax(z, dim=-1)
     # einsum contracts as a batched dot product: no [N, L, V] product tensor.
-    return torch.logsumexp(logits, dim=-1) - torch.einsum("...v,...v->...", probs, logits)
+    return torch.logsumexp(z, dim=-1) - torch.einsum("...v,...v->...", probs, z)

@@ -1,4 +1,4 @@
-"""Stage-1 next-token cross-entropy on the assistant response (SPEC §2)."""
+"""Stage-1 next-token cross-entropy on the assistant response (docs/method.md §2)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,9 @@
 
 Every stage trusts what ``load_dataset`` returns, so each row is checked here
 once, and a bad row is reported by file, line and field rather than surfacing
-later as a shape error deep inside training.
+later as a shape error deep inside training. That includes its image: a path
+inside the dataset directory (``r2dist.data.confine``) to a complete PNG or
+JPEG within the pixel limit.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 
 from PIL import Image
 
+from r2dist.data.confine import PathEscape, image_problem, inside
 from r2dist.data.schema import Sample
 from r2dist.data.validate import DatasetError, sample_from_json, type_name
 
@@ -86,7 +89,11 @@ class Dataset:
         return {s.id: s for s in self.samples}
 
     def image_path(self, sample: Sample) -> Path:
-        return self.root / sample.image
+        """The sample's image file; DatasetError if its path leaves the dataset directory."""
+        try:
+            return inside(self.root, sample.image)
+        except PathEscape as e:
+            raise DatasetError(str(e), path=self.root / SAMPLES_FILE, field="image") from None
 
     def load_image(self, sample: Sample) -> Image.Image:
         """The sample's image as RGB (decoded now, file closed)."""
@@ -98,9 +105,10 @@ def load_dataset(path: str | Path, check_images: bool = True) -> Dataset:
     """Load and validate a dataset directory (or its ``samples.jsonl``).
 
     Raises DatasetError on the first bad row: invalid JSON, a missing, unknown
-    or mistyped field, a non-finite number, a wrong count of waypoints or agent
-    steps, a history not ending at the origin, a duplicate id, or (with
-    ``check_images``) a missing image file.
+    or mistyped field, a non-finite number or one beyond a physical bound, a
+    wrong count of waypoints or agent steps, a history not ending at the origin,
+    a duplicate id, an image path leaving the directory, or (with
+    ``check_images``) an image file that is missing or not a usable image.
     """
     path = Path(path)
     jsonl = path if path.is_file() else path / SAMPLES_FILE
@@ -115,13 +123,25 @@ def load_dataset(path: str | Path, check_images: bool = True) -> Dataset:
             msg = f"duplicate id {sample.id!r} (first on line {lines[sample.id]})"
             raise DatasetError(msg, path=jsonl, line=line_no, field="id")
         lines[sample.id] = line_no
-        if check_images and not (root / sample.image).is_file():
-            msg = f"image file not found: {root / sample.image}"
-            raise DatasetError(msg, path=jsonl, line=line_no, field="image")
+        if check_images:
+            problem = _image_file_problem(root, sample.image)
+            if problem:
+                raise DatasetError(problem, path=jsonl, line=line_no, field="image")
         samples.append(sample)
     if not samples:
         raise DatasetError("no samples", path=jsonl)
     return Dataset(root=root, samples=samples)
+
+
+def _image_file_problem(root: Path, name: str) -> str | None:
+    try:
+        path = inside(root, name)
+    except PathEscape as e:
+        return str(e)
+    if not path.is_file():
+        return f"image file not found: {path}"
+    problem = image_problem(path)
+    return f"{path}: {problem}" if problem else None
 
 
 # ----------------------------------------------------------------------------- writing
@@ -210,6 +230,8 @@ class DatasetWriter:
         if sid in self._ids:
             raise DatasetError(f"duplicate id {sid!r}", path=self.path, line=line, field="id")
         ext = ext.lower().lstrip(".")
+        if not ext.isalnum():
+            raise ValueError(f"image extension must be letters and digits, got {ext!r}")
         obj["image"] = f"{IMAGES_DIR}/{sid}.{ext}"
         parsed = sample_from_json(obj, path=self.path, line=line)
         (self.root / parsed.image).write_bytes(_image_bytes(image, ext))

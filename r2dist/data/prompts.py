@@ -1,8 +1,8 @@
 """Prompt and response text: the one place SFT, GRPO and evaluation get it from.
 
 Training and scoring must see byte-identical prompts and answer formats, so every
-string the model reads or writes is built here (SPEC §1: ego frame at t = 0,
-x forward, y left; response ``<think>...</think><answer>(x1, y1), ..., (x6, y6)</answer>``).
+string the model reads or writes is built here (docs/method.md §1: ego frame at
+t = 0, x forward, y left; response ``<think>...</think><answer>(x1, y1), ..., (x6, y6)</answer>``).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
+from r2dist.driving.answer import ANSWER_CLOSE, ANSWER_OPEN, THINK_CLOSE, THINK_OPEN
 
 PROMPT_STYLES = ("paper", "brief")
 COT_STYLES = ("full", "brief", "no_structure", "no_reflection", "none")
@@ -33,10 +34,15 @@ PREDICTION_TASK = (
 _COMMANDS = {"left": "turn left", "right": "turn right", "straight": "go straight"}
 _CUE_NUMBERS = ("light_distance", "lead_gap", "lead_speed", "pedestrian_distance", "speed_limit")
 
-_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_POINT = rf"\(\s*({_NUM})\s*,\s*({_NUM})\s*\)"
-_RESPONSE_RE = re.compile(r"\s*<think>(.*?)</think>\s*<answer>(.*?)</answer>\s*", re.DOTALL)
-_ANSWER_RE = re.compile(rf"\s*{_POINT}(?:\s*,\s*{_POINT})*\s*")
+# The grammar of the strict reading in r2dist.driving.answer (the format reward), for
+# any number of points: plain decimals (no exponent), ASCII digits and blanks, each
+# tag once. A looser grammar here would let the CoT builder keep targets scoring format 0.
+_W = r"[ \t\n\r\f\v]*"
+_NUM = r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
+_POINT = rf"\({_W}({_NUM}){_W},{_W}({_NUM}){_W}\)"
+_RESPONSE_RE = re.compile(rf"{_W}<think>(.*?)</think>{_W}<answer>(.*?)</answer>{_W}", re.DOTALL)
+_ANSWER_RE = re.compile(rf"{_W}{_POINT}(?:{_W},{_W}{_POINT})*{_W}")
+_TAGS = (THINK_OPEN, THINK_CLOSE, ANSWER_OPEN, ANSWER_CLOSE)
 
 
 def fmt(value: float, decimals: int) -> str:
@@ -60,10 +66,13 @@ def format_response(think: str, traj: np.ndarray, decimals: int) -> str:
 def parse_response(text: str) -> tuple[str, np.ndarray] | None:
     """(think, waypoints [N, 2]) when the whole text is in the response format, else None.
 
-    The waypoint count is not checked here: callers decide what N they accept.
+    The format is the strict one of ``r2dist.driving.answer`` except for the count
+    (callers decide what N they accept) and its range and length limits.
     """
     m = _RESPONSE_RE.fullmatch(text)
     if m is None or _ANSWER_RE.fullmatch(m.group(2)) is None:
+        return None
+    if any(tag in m.group(1) for tag in _TAGS):
         return None
     pts = np.asarray(re.findall(_POINT, m.group(2)), dtype=np.float64).reshape(-1, 2)
     if not np.isfinite(pts).all():
@@ -206,11 +215,25 @@ def build_messages(
 
 
 def sft_response(sample: Sample, cot_style: str = "full", decimals: int = 2) -> str:
-    """The SFT target: the sample's own CoT if it has one, else the template of
-    ``cot_style`` (``none``: an empty think), then the ground-truth answer."""
+    """The SFT target: the chain of ``cot_style``, then the ground-truth answer.
+
+    ``full`` trains the sample's own chain when it has one (the teacher's text, in
+    the style its dataset was built with) and the full template otherwise. Every
+    other style is written by the template teacher from the sample's own numbers,
+    also when the sample carries a chain (``none``: an empty think, answer only).
+
+    Why rebuild rather than refuse: an ablation line (``data.cot_style=no_reflection``)
+    must change what is trained on, and the template writes every style exactly
+    from the numbers of the same samples (checked by the rules validator), so each
+    line acts on the one dataset the recipe names, with no teacher rerun. The
+    ablated chains are then the template's words, not the teacher's; to ablate the
+    teacher's own text, build one dataset per style
+    (``tools/build_cot.py --teacher URL --style no_reflection``) and train it with
+    ``full``, which keeps each sample's chain as it was built.
+    """
     if cot_style not in COT_STYLES:
         raise ValueError(f"unknown cot_style {cot_style!r}; expected one of {COT_STYLES}")
-    if sample.cot is not None:
+    if cot_style == "full" and sample.cot is not None:
         think = sample.cot
     elif cot_style == "none":
         think = ""

@@ -2,7 +2,7 @@
 
 A dataset on disk is a directory with ``samples.jsonl`` (one JSON object a line)
 and ``images/``. Frame: the ego frame at t = 0, x forward, y left; metres,
-seconds, radians (SPEC §1). ``r2dist.data.io`` reads and validates it.
+seconds, radians (docs/method.md §1). ``r2dist.data.io`` reads and validates it.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class Sample:
 
     @property
     def speed(self) -> float:
-        """Current speed v_0, the reward's initial speed (SPEC §4)."""
+        """Current speed v_0, the reward's initial speed (docs/method.md §4)."""
         return self.history[-1].speed
 
     def agents_array(self, step: int) -> np.ndarray:

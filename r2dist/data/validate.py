@@ -13,9 +13,16 @@ from typing import Any
 
 import numpy as np
 
+from r2dist.data.confine import relative_problem
 from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
 
 ORIGIN_TOL = 1e-6  # the current state must sit at the origin with heading 0
+# Physical bounds: beyond them a value is a unit or frame error (a global map
+# coordinate, millimetres), never a 3 s driving scene in the ego frame.
+MAX_DISTANCE_M = 1000.0  # |x|, |y| of every state, waypoint and agent box
+MAX_SPEED_MS = 100.0
+MAX_ACCEL_MS2 = 50.0
+MAX_BOX_M = 50.0  # agent length and width
 
 _TOP_KEYS = ("id", "image", "history", "future", "agents", "cot", "meta")
 _STATE_KEYS = ("t", "x", "y", "heading", "speed", "accel", "steering")
@@ -78,6 +85,12 @@ def _num(v: Any, field: str) -> float:
     return f
 
 
+def _bounded(value: float, limit: float, field: str, unit: str) -> float:
+    if abs(value) > limit:
+        raise _FieldError(field, f"expected |value| <= {limit:g} {unit} (a physical bound), got {value}")
+    return value
+
+
 def _numbers(v: Any, n: int, field: str, what: str) -> list[float]:
     if not isinstance(v, list):
         raise _FieldError(field, f"expected a list of {n} numbers ({what}), got {type_name(v)}")
@@ -107,15 +120,17 @@ def _state(v: Any, field: str) -> EgoState:
     if not isinstance(v, dict):
         raise _FieldError(field, f"expected an object, got {type_name(v)}")
     _keys(v, _STATE_KEYS, field)
-    speed = _num(v["speed"], f"{field}.speed")
+    speed = _bounded(_num(v["speed"], f"{field}.speed"), MAX_SPEED_MS, f"{field}.speed", "m/s")
     if speed < 0:
         raise _FieldError(f"{field}.speed", f"expected >= 0, got {speed}")
     ax, ay = _numbers(v["accel"], 2, f"{field}.accel", "ax, ay")
+    for i, a in enumerate((ax, ay)):
+        _bounded(a, MAX_ACCEL_MS2, f"{field}.accel[{i}]", "m/s^2")
     steering = v["steering"]
     return EgoState(
         t=_num(v["t"], f"{field}.t"),
-        x=_num(v["x"], f"{field}.x"),
-        y=_num(v["y"], f"{field}.y"),
+        x=_bounded(_num(v["x"], f"{field}.x"), MAX_DISTANCE_M, f"{field}.x", "m"),
+        y=_bounded(_num(v["y"], f"{field}.y"), MAX_DISTANCE_M, f"{field}.y", "m"),
         heading=_num(v["heading"], f"{field}.heading"),
         speed=speed,
         accel=(ax, ay),
@@ -152,6 +167,9 @@ def _future(v: Any) -> np.ndarray:
     if len(v) != NUM_WAYPOINTS:
         raise _FieldError("future", f"expected {NUM_WAYPOINTS} waypoints, got {len(v)}")
     pts = [_numbers(p, 2, f"future[{i}]", "x, y") for i, p in enumerate(v)]
+    for i, point in enumerate(pts):
+        for j, c in enumerate(point):
+            _bounded(c, MAX_DISTANCE_M, f"future[{i}][{j}]", "m")
     return np.asarray(pts, dtype=np.float64)
 
 
@@ -171,6 +189,9 @@ def _agents(v: Any) -> tuple[tuple[tuple[float, float, float, float, float], ...
             x, y, length, width, yaw = _numbers(box, 5, field, "x, y, length, width, yaw")
             if length <= 0 or width <= 0:
                 raise _FieldError(field, f"expected length, width > 0, got {length}, {width}")
+            for name, value, limit in (("x", x, MAX_DISTANCE_M), ("y", y, MAX_DISTANCE_M),
+                                       ("length", length, MAX_BOX_M), ("width", width, MAX_BOX_M)):
+                _bounded(value, limit, f"{field}.{name}", "m")
             boxes.append((x, y, length, width, yaw))
         steps.append(tuple(boxes))
     return tuple(steps)
@@ -207,10 +228,9 @@ def _meta(v: Any) -> dict[str, Any]:
 
 def _image(v: Any) -> str:
     image = _str(v, "image")
-    if Path(image).is_absolute():
-        raise _FieldError(
-            "image", f"expected a path relative to the dataset directory, got {image!r}"
-        )
+    problem = relative_problem(image)
+    if problem:
+        raise _FieldError("image", f"{image!r} is {problem}")
     return image
 
 

@@ -1,4 +1,4 @@
-"""Read the 6 planned waypoints out of a model response (SPEC §1, §4).
+"""Read the 6 planned waypoints out of a model response (docs/method.md §1, §4).
 
 Two readings of the same text:
 

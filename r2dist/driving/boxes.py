@@ -1,4 +1,4 @@
-"""Oriented boxes ``[x, y, length, width, yaw]`` and their overlap (SPEC §5 collision).
+"""Oriented boxes ``[x, y, length, width, yaw]`` and their overlap (docs/method.md §5 collision).
 
 ``length`` runs along ``yaw``, ``width`` across it; (x, y) is the centre.
 Overlap uses the separating-axis theorem: two convex polygons are disjoint

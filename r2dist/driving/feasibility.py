@@ -1,4 +1,4 @@
-"""Kinematic feasibility of planned trajectories (the paper's appendix, SPEC §5).
+"""Kinematic feasibility of planned trajectories (the paper's appendix, docs/method.md §5).
 
 Three checks per trajectory, each a violation if it fails at any step:
 

@@ -1,4 +1,4 @@
-"""Trajectory kinematics from waypoints, batch-first numpy (SPEC §4, §5).
+"""Trajectory kinematics from waypoints, batch-first numpy (docs/method.md §4, §5).
 
 A trajectory is ``[B, N, 2]`` waypoints p_1..p_N in the ego frame at t = 0
 (x forward, y left); p_0 = (0, 0) is implied and never stored. Segment k runs
@@ -77,16 +77,19 @@ def heading_changes(traj: np.ndarray, eps: float) -> np.ndarray:
 
 
 def bicycle_steering(traj: np.ndarray, wheelbase: float, eps: float) -> np.ndarray:
-    """Bicycle-model steering delta_k = atan(L * dtheta_k / ds_k): [B, N] (SPEC §4 option).
+    """Bicycle-model steering delta_k = atan(L * kappa_k): [B, N] (docs/method.md §4 option).
 
-    dtheta_k is the wrapped heading change into segment k and ds_k its
-    length. Segments shorter than ``eps`` carry the previous steering
-    (delta_0 = 0, straight): a stopped car keeps its wheel angle.
+    kappa_k is the curvature at the vertex where segment k starts
+    (``vertex_curvature``): the first heading change is measured from the
+    initial tangent (heading 0) over half the first segment. Why: the first
+    chord of an arc leaves the tangent at half the arc's turn, so dividing
+    that angle by the whole first segment (atan(L dtheta_1 / ds_1)) gave a
+    constant-radius turn half its steering at the first step. Segments
+    shorter than ``eps`` carry the previous steering (delta_0 = 0, straight):
+    a stopped car keeps its wheel angle.
     """
-    ds = step_lengths(traj)
-    keep = ds >= eps
-    safe = np.where(keep, ds, 1.0)
-    delta = np.arctan(wheelbase * heading_changes(traj, eps) / safe)
+    keep = step_lengths(traj) >= eps
+    delta = np.arctan(wheelbase * vertex_curvature(traj, eps))
     return _carry_forward(delta, keep, 0.0)
 
 

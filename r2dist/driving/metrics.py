@@ -1,4 +1,4 @@
-"""Open-loop planning metrics: L2 protocols and collision rates (SPEC §5).
+"""Open-loop planning metrics: L2 protocols and collision rates (docs/method.md §5).
 
 Per-sample quantities are ``[B, 6]`` (one column per waypoint, 0.5 ... 3.0 s);
 the protocol functions turn their means over samples into the published

@@ -1,4 +1,4 @@
-"""Planning evaluation (SPEC §5): metrics over a dataset and the report files."""
+"""Planning evaluation (docs/method.md §5): metrics over a dataset and the report files."""
 
 from r2dist.evaluation.evaluate import EvalResult, evaluate
 from r2dist.evaluation.report import format_table, plot_bev, write_report

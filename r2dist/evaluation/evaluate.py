@@ -1,5 +1,5 @@
 """Planning evaluation of predictions against samples: the one code path for
-``tools/evaluate.py`` and the training loop's periodic evaluation (SPEC §5).
+``tools/evaluate.py`` and the training loop's periodic evaluation (docs/method.md §5).
 
 A prediction is a model response (``str``: rewards computed, waypoints read
 leniently), a trajectory (array-like [6, 2]: valid when finite with

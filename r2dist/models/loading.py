@@ -112,3 +112,22 @@ def load_model(path: str | Path, model_cfg: ModelConfig) -> PreTrainedModel:
     if model_cfg.gradient_checkpointing:
         model.gradient_checkpointing_enable()
     return model
+
+
+# Qwen2.5-VL's vision encoder in transformers 5: the patch embedding, the ViT blocks
+# and the merger that projects into the language model (``model.visual.merger``).
+VISION_TOWER = "model.visual"
+
+
+def freeze_vision_tower(model: PreTrainedModel) -> None:
+    """No gradient (so no optimizer state) for the vision encoder and its merger."""
+    model.get_submodule(VISION_TOWER).requires_grad_(False)
+
+
+def load_policy(path: str | Path, model_cfg: ModelConfig) -> PreTrainedModel:
+    """The model a learner trains: ``load_model``, its vision tower frozen under
+    ``model.freeze_vision``."""
+    model = load_model(path, model_cfg)
+    if model_cfg.freeze_vision:
+        freeze_vision_tower(model)
+    return model

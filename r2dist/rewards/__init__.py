@@ -1,4 +1,4 @@
-"""Format + physics-grounded accuracy rewards (SPEC §4) and the reward registry."""
+"""Format + physics-grounded accuracy rewards (docs/method.md §4) and the reward registry."""
 
 from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.physics import check_reward_config, score_batch, score_trajectories

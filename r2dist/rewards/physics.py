@@ -1,4 +1,4 @@
-"""Format reward + physics-grounded accuracy reward, vectorised over a batch (SPEC §4).
+"""Format reward + physics-grounded accuracy reward, vectorised over a batch (docs/method.md §4).
 
 With predicted waypoints p_k, ground truth g_k (k = 1..6), p_0 = g_0 = 0,
 v_k = |p_k - p_{k-1}| / dt, v_0 = the current ego speed, and theta_k the
@@ -12,7 +12,7 @@ segment heading (``steering="heading"``) or the bicycle steering angle
     r_acc = 1 / (1 + P) | exp(-P) | max(-P, neg_floor)   (inv | exp | neg)
 
 The paper writes r_acc = P, which as a reward would teach the policy to be
-wrong; SPEC §4 maps it through a decreasing transform. An answer whose
+wrong; docs/method.md §4 maps it through a decreasing transform. An answer whose
 lenient parse fails gets the transform's floor (0 for inv/exp, ``neg_floor``
 for neg, which also clamps valid answers so that an unparseable answer is
 never better than a parsed one) and format 0.

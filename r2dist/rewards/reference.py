@@ -146,17 +146,20 @@ def wrap(a: float) -> float:
 def _kinematics(pts: Sequence[Point], cfg: RewardConfig) -> tuple[list[float], list[float]]:
     """Segment speeds and angles (heading or bicycle steering) of one trajectory."""
     v, ang = [], []
-    prev_pt, heading, steer = (0.0, 0.0), 0.0, 0.0
+    prev_pt, prev_ds, heading, steer = (0.0, 0.0), 0.0, 0.0, 0.0
     for x, y in pts:
         dx, dy = x - prev_pt[0], y - prev_pt[1]
         ds = math.hypot(dx, dy)
         v.append(ds / DT)
         new_heading = math.atan2(dy, dx) if ds >= cfg.heading_eps else heading
         if ds >= cfg.heading_eps:
-            steer = math.atan(cfg.wheelbase * wrap(new_heading - heading) / ds)
+            # curvature at the vertex the segment starts from: the turn over half of
+            # each adjacent segment (the first from the initial tangent, heading 0)
+            kappa = wrap(new_heading - heading) / (0.5 * (prev_ds + ds))
+            steer = math.atan(cfg.wheelbase * kappa)
         heading = new_heading
         ang.append(steer if cfg.steering == "bicycle" else heading)
-        prev_pt = (x, y)
+        prev_pt, prev_ds = (x, y), ds
     return v, ang
 
 

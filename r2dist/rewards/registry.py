@@ -44,7 +44,7 @@ def _check_lengths(responses: Sequence[str], samples: Sequence[Sample]) -> None:
 
 
 class PhysicsReward:
-    """The built-in reward (SPEC §4) under one RewardConfig."""
+    """The built-in reward (docs/method.md §4) under one RewardConfig."""
 
     def __init__(self, cfg: RewardConfig) -> None:
         check_reward_config(cfg)

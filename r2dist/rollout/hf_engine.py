@@ -11,12 +11,26 @@ from transformers import PreTrainedModel
 from r2dist.models.batching import generation_inputs
 from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
 from r2dist.rollout.base import Generation, SamplingParams
+from r2dist.rollout.vllm_inputs import stop_token_ids
 from r2dist.sync.buckets import check_version
 from r2dist.sync.receivers import Receiver, receiver_for
 
 
 class HFRolloutEngine:
-    """Generates in chunks of at most ``max_batch`` rows, G copies per prompt."""
+    """Generates in chunks of at most ``max_batch`` rows, G copies per prompt.
+
+    The sampler is the one the learner models and vLLM runs: tokens drawn from
+    softmax(logits / temperature) (the learner's log-probs, KL and entropy use the
+    same temperature), ``top_k=0`` to turn off HF's default top-50, and
+    ``repetition_penalty=1`` over whatever a checkpoint's generation config says
+    (Qwen2.5-VL-Instruct ships 1.05; vLLM ignores it when given SamplingParams).
+    Responses end at the stop tokens vLLM uses (``stop_token_ids``).
+
+    Not modelled by the learner, as in TRL and verl: ``top_p < 1`` truncation (the
+    learner normalises over the whole vocabulary, so with top_p < 1 the ratio and
+    the KL are those of the untruncated distribution) and the suppressed vision
+    tokens (mass the model puts on them stays in the learner's normaliser).
+    """
 
     def __init__(
         self,
@@ -29,6 +43,7 @@ class HFRolloutEngine:
         self.processor = processor
         self.max_batch = max_batch
         self.device_key = device_key  # placement bundle: picks this engine's shm handle
+        self.stop_ids = stop_token_ids(processor, model.generation_config.eos_token_id)
         self.weight_version = 0
         self._names = set(self.model.state_dict())
         self._receiver: Receiver | None = None
@@ -56,33 +71,24 @@ class HFRolloutEngine:
     ) -> list[Generation]:
         proc = self.processor
         inputs = generation_inputs(rows, proc.pad_token_id).to(self.model.device)
-        sampling = (
-            {"do_sample": False}
-            if params.greedy
-            else {
-                "do_sample": True,
-                "temperature": params.temperature,
-                "top_p": params.top_p,
-                "top_k": 0,
-            }
-        )
         out = self.model.generate(
             **inputs.as_kwargs(),
             max_new_tokens=params.max_new_tokens,
-            eos_token_id=proc.eos_token_id,
+            eos_token_id=self.stop_ids,
             pad_token_id=proc.pad_token_id,
             suppress_tokens=proc.banned_token_ids,
-            **sampling,
+            repetition_penalty=1.0,
+            **_sampling(params),
         )
         new_tokens = out[:, inputs.input_ids.shape[1] :].tolist()
         return [self._to_generation(ids) for ids in new_tokens]
 
     def _to_generation(self, ids: list[int]) -> Generation:
-        eos = self.processor.eos_token_id
-        finished = eos in ids
-        if finished:
-            ids = ids[: ids.index(eos) + 1]
-        return Generation(ids, self.processor.decode(ids), finished)
+        """Cut after the first stop token (what follows it is padding)."""
+        end = next((i for i, tok in enumerate(ids) if tok in self.stop_ids), None)
+        if end is not None:
+            ids = ids[: end + 1]
+        return Generation(ids, self.processor.decode(ids), end is not None)
 
     # ----------------------------------------------------------------- weight sync
 
@@ -124,3 +130,10 @@ class HFRolloutEngine:
         with torch.no_grad():
             self.model.load_state_dict(named, strict=False)
         self._loaded |= set(named)
+
+
+def _sampling(params: SamplingParams) -> dict[str, Any]:
+    """``generate`` keywords of greedy decoding, or of sampling at T and top_p with no top-k."""
+    if params.greedy:
+        return {"do_sample": False}
+    return {"do_sample": True, "temperature": params.temperature, "top_p": params.top_p, "top_k": 0}

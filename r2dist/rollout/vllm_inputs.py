@@ -29,7 +29,7 @@ BANNED_LOGIT_BIAS = -100.0
 class SampledGeneration(Generation):
     """A Generation with the sampler's log-probability of each of its tokens.
 
-    Diagnostics only: the learner recomputes logp_old itself (SPEC §3).
+    Diagnostics only: the learner recomputes logp_old itself (docs/method.md §3).
     """
 
     logprobs: list[float] | None = None
@@ -106,6 +106,21 @@ def sampling_kwargs(
     else:
         kwargs.update(temperature=params.temperature, top_p=params.top_p)
     return kwargs
+
+
+def stop_token_ids(
+    processor: VisionTextProcessor, generation_eos: int | Sequence[int] | None
+) -> list[int]:
+    """Every token that ends a response on vLLM, ``<|im_end|>`` first.
+
+    ``sampling_kwargs`` asks for ``<|im_end|>``; vLLM adds to every request the
+    tokenizer's EOS and the ``eos_token_id`` of the model's generation config
+    (``SamplingParams.update_from_generation_config``; Qwen2.5-VL-Instruct lists
+    ``<|im_end|>`` and ``<|endoftext|>``). The HF engine stops at this same set.
+    """
+    extra = [generation_eos] if isinstance(generation_eos, int) else list(generation_eos or ())
+    ids = {processor.tokenizer.eos_token_id, *extra} - {None, processor.eos_token_id}
+    return [processor.eos_token_id, *sorted(ids)]
 
 
 def prompt_seed(seed: int, prompt_index: int, n: int) -> int:

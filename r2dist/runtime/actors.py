@@ -17,7 +17,7 @@ import torch
 
 from r2dist.config import Config
 from r2dist.rollout.base import Generation, SamplingParams
-from r2dist.sync.broadcast import free_endpoint
+from r2dist.sync.broadcast import free_endpoint, tcp_store
 from r2dist.sync.client import RolloutClient
 from r2dist.sync.senders import SenderSpec, WeightSender, make_sender
 
@@ -145,12 +145,18 @@ class LearnerActor:
             WORLD_SIZE=str(self.world_size),
         )
         os.environ.setdefault("DS_ACCELERATOR", "cuda" if torch.cuda.is_available() else "cpu")
+        if cfg.learner.backend != "deepspeed" and self.world_size > 1:
+            raise ValueError("learner.num_ranks > 1 needs learner.backend=deepspeed")
+        # The rendezvous store of rank 0 listens on its node address only (then
+        # DeepSpeed, if used, adopts the initialised group).
+        store = tcp_store(*master, self.world_size, self.rank == 0, 1800.0)
+        torch.distributed.init_process_group(
+            sync_backend(), store=store, rank=self.rank, world_size=self.world_size
+        )
         if cfg.learner.backend == "deepspeed":
             import deepspeed
 
             deepspeed.init_distributed(dist_backend=sync_backend())
-        elif self.world_size > 1:
-            raise ValueError("learner.num_ranks > 1 needs learner.backend=deepspeed")
         from r2dist.workers.learner import Learner
 
         self.learner = Learner(

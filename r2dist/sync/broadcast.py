@@ -21,16 +21,15 @@ from collections.abc import Sequence
 import torch
 import torch.distributed as dist
 
-from r2dist.sync.source import gathered
 from r2dist.sync.buckets import (
     HEADER_LEN,
     BucketSpec,
     WeightVersionError,
     check_version,
     header,
-    plan_buckets,
     unpack,
 )
+from r2dist.sync.source import gathered
 
 
 def _node_ip() -> str:
@@ -39,12 +38,44 @@ def _node_ip() -> str:
     return ray.util.get_node_ip_address()
 
 
+_RESERVED: list[socket.socket] = []  # ports handed out by free_endpoint, held by this process
+
+
 def free_endpoint(host: str | None = None) -> tuple[str, int]:
-    """This node's address and a free TCP port on it, for a group's store."""
+    """This node's address and a TCP port on it, held for the store this process will serve.
+
+    Closing a probe socket and handing its port out lets any process take the port
+    before the store binds it. Instead the port stays bound here (SO_REUSEADDR, never
+    listening) for the life of this process, which is the one that serves the store:
+    its listener binds beside the reservation, while ``bind(0)`` and outgoing
+    connections anywhere else skip the port.
+    """
     host = host or _node_ip()
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return host, s.getsockname()[1]
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind((host, 0))
+    _RESERVED.append(s)
+    return host, s.getsockname()[1]
+
+
+def tcp_store(host: str, port: int, size: int, serve: bool, timeout_s: float) -> dist.TCPStore:
+    """A TCPStore; the serving side listens on ``host`` alone (not every interface),
+    on the port ``free_endpoint`` reserved in this process when it handed it out."""
+    timeout = datetime.timedelta(seconds=timeout_s)
+    if not serve:
+        return dist.TCPStore(host, port, size, False, timeout=timeout)
+    held = [s for s in _RESERVED if s.getsockname()[1] == port]
+    if held:
+        listener = held[0]
+        _RESERVED.remove(listener)
+    else:
+        listener = socket.socket()
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind((host, port))
+    listener.listen()
+    return dist.TCPStore(
+        host, port, size, True, timeout=timeout, master_listen_fd=listener.detach()
+    )
 
 
 class SyncGroup:
@@ -65,7 +96,7 @@ class SyncGroup:
         local_ip: str | None = None,
     ):
         timeout = datetime.timedelta(seconds=timeout_s)
-        store = dist.TCPStore(host, port, size, rank == 0, timeout=timeout)
+        store = tcp_store(host, port, size, rank == 0, timeout_s)
         self.rank, self.size = rank, size
         if backend == "nccl":
             self.device = torch.device("cuda", torch.cuda.current_device())

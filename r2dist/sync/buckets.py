@@ -5,17 +5,18 @@ buffer holding several tensors back to back (each start aligned to ``ALIGN``
 bytes), described by names, shapes and dtypes alone. A receiver that holds the
 plan (the list of ``BucketSpec``) can allocate every buffer and unpack it with
 no other message, so the same code serves gloo on CPU (Ray) and NCCL into vLLM:
-only the ``broadcast`` callable differs.
+only the transport differs.
 
-On broadcast transports each bucket is preceded by an int64 header (version,
-index, nbytes). A receiver refuses a sync whose version is not newer than the
-weights it holds, or whose headers disagree with its plan: it loads nothing
-more, still drains every bucket so the sender never hangs, and raises.
+On the ``broadcast`` transport each bucket is preceded by an int64 header
+(version, index, nbytes). A receiver refuses a sync whose version is not newer
+than the weights it holds, or whose headers disagree with its plan: it loads
+nothing, still receives every bucket so the sender never hangs, and raises
+(``sync.broadcast.pull_weights``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -23,8 +24,6 @@ import torch
 ALIGN = 16  # bytes: any dtype's view of an aligned uint8 slice is valid
 HEADER_LEN = 3  # version, bucket index, payload bytes
 
-Broadcast = Callable[[torch.Tensor], None]  # in place, from the group's source rank
-Loader = Callable[[list[tuple[str, torch.Tensor]]], None]
 
 
 class WeightVersionError(RuntimeError):
@@ -167,101 +166,3 @@ def check_version(version: int, current: int) -> None:
     """A sync must bring weights newer than those held."""
     if version <= current:
         raise WeightVersionError(_stale(version, current))
-
-
-def send_buckets(
-    named: Mapping[str, torch.Tensor],
-    plan: Sequence[BucketSpec],
-    version: int,
-    broadcast: Broadcast,
-    device: torch.device | None = None,
-) -> int:
-    """Broadcast every bucket of ``plan`` (header, then payload); returns payload bytes."""
-    total = 0
-    for index, spec in enumerate(plan):
-        flat = pack(spec, [named[n] for n in spec.names], device)
-        broadcast(header(version, index, spec.nbytes, flat.device))
-        broadcast(flat)
-        total += spec.nbytes
-    return total
-
-
-class BucketReceiver:
-    """The receiving end of one broadcast sync: buckets arrive as they are iterated.
-
-    ``tensors()`` yields (name, tensor) views bucket by bucket, so a loader can
-    consume a sync without holding all of it. A stale version (not newer than
-    ``current_version``) or a header that disagrees with the plan sets
-    ``problem``; nothing further is yielded, but ``drain()`` still receives every
-    remaining bucket so the sender never hangs; ``check()`` then raises.
-    """
-
-    def __init__(
-        self,
-        plan: Sequence[BucketSpec],
-        version: int,
-        broadcast: Broadcast,
-        current_version: int,
-        device: torch.device | None = None,
-    ):
-        self.plan = list(plan)
-        self.version = version
-        self.broadcast = broadcast
-        self.device = device
-        self.problem: str | None = None
-        if version <= current_version:
-            self.problem = _stale(version, current_version)
-        self.nbytes = 0
-        self._buckets = self._receive()
-
-    def _receive(self) -> Iterator[list[tuple[str, torch.Tensor]]]:
-        for index, spec in enumerate(self.plan):
-            head = torch.empty(HEADER_LEN, dtype=torch.int64, device=self.device)
-            self.broadcast(head)
-            got = [int(v) for v in head.tolist()]
-            if got[2] != spec.nbytes:  # sizes disagree: receiving on would corrupt the stream
-                raise WeightVersionError(
-                    f"bucket {index} has {got[2]} bytes, the plan says {spec.nbytes}"
-                )
-            flat = torch.empty(spec.nbytes, dtype=torch.uint8, device=self.device)
-            self.broadcast(flat)
-            self.nbytes += spec.nbytes
-            if self.problem is None and got[:2] != [self.version, index]:
-                self.problem = f"bucket {index} of sync {self.version} arrived as bucket {got[1]} of sync {got[0]}"
-            if self.problem is None:
-                yield unpack(spec, flat)
-
-    def buckets(self) -> Iterator[list[tuple[str, torch.Tensor]]]:
-        return self._buckets
-
-    def tensors(self) -> Iterator[tuple[str, torch.Tensor]]:
-        for bucket in self._buckets:
-            yield from bucket
-
-    def drain(self) -> None:
-        """Receive whatever the sender still sends of this sync."""
-        for _ in self._buckets:
-            pass
-
-    def check(self) -> None:
-        if self.problem is not None:
-            raise WeightVersionError(self.problem)
-
-
-def receive_buckets(
-    plan: Sequence[BucketSpec],
-    version: int,
-    broadcast: Broadcast,
-    load: Loader,
-    current_version: int,
-    device: torch.device | None = None,
-) -> int:
-    """Receive one sync, ``load`` each bucket; returns payload bytes (or raises a refusal)."""
-    rx = BucketReceiver(plan, version, broadcast, current_version, device)
-    try:
-        for bucket in rx.buckets():
-            load(bucket)
-    finally:
-        rx.drain()
-    rx.check()
-    return rx.nbytes

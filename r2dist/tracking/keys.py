@@ -1,7 +1,7 @@
 """Metric names, in one place so the trainer, the charts and the tests agree.
 
 Families follow verl's (``actor/*``, ``timing_s/*``, ``perf/*``); the reward
-terms are those of SPEC §4.
+terms are those of docs/method.md §4.
 """
 
 from __future__ import annotations

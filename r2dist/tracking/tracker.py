@@ -5,6 +5,10 @@ Every record is also kept on disk (scalars in ``metrics.jsonl``, figures under
 wandb is imported only when ``cfg.logging.wandb`` is on and its mode is not
 ``disabled``.
 
+``metrics.jsonl`` holds one line per step: it is repaired when opened (a line
+torn by a kill is dropped, and so are the steps after ``keep_through``, which a
+resumed run logs again), and a second ``log`` at a step merges into its line.
+
 wandb gets our ``step`` as a logged value and as the x axis of every chart
 (``define_metric``), never as its internal step: that one must grow strictly,
 so a step counter that restarts with each stage, or a resume from a checkpoint
@@ -27,6 +31,7 @@ from types import TracebackType
 from typing import Any
 
 from r2dist.config import Config
+from r2dist.durable import write_atomic
 from r2dist.recipes import config_to_dict
 
 METRICS_FILE = "metrics.jsonl"
@@ -54,13 +59,71 @@ def _slug(key: str) -> str:
     return re.sub(r"[^\w.-]+", "_", key).strip("._") or "media"
 
 
-class Tracker:
-    """Log scalars, images and tables of one run (a context manager; ``finish`` closes it)."""
+class MetricsFile:
+    """``metrics.jsonl``: one JSON object per step, appended as steps are logged."""
 
-    def __init__(self, cfg: Config, output_dir: Path) -> None:
+    def __init__(self, path: Path, keep_through: int | None = None) -> None:
+        self.path = path
+        records, whole = _records(path)
+        kept = [r for r in records if keep_through is None or r["step"] <= keep_through]
+        if len(kept) != len(records) or not whole:
+            self._rewrite(kept)
+        self._steps = {r["step"] for r in kept}
+        self._fh = path.open("a", encoding="utf-8")
+
+    def write(self, record: dict[str, Any]) -> None:
+        """Append ``record``'s line, or merge it into the line of its step."""
+        step = record["step"]
+        if step in self._steps:
+            records, _ = _records(self.path)
+            merged = [{**r, **record} if r["step"] == step else r for r in records]
+            self._fh.close()
+            self._rewrite(merged)
+            self._fh = self.path.open("a", encoding="utf-8")
+            return
+        self._fh.write(json.dumps(record, allow_nan=False) + "\n")
+        self._fh.flush()
+        self._steps.add(step)
+
+    def _rewrite(self, records: list[dict[str, Any]]) -> None:
+        write_atomic(self.path, "".join(json.dumps(r, allow_nan=False) + "\n" for r in records))
+
+    @property
+    def closed(self) -> bool:
+        return self._fh.closed
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _records(path: Path) -> tuple[list[dict[str, Any]], bool]:
+    """(the step records of ``path``, whether every line was one): a line torn by a
+    kill, or any other line that is not a whole step record, is left out."""
+    if not path.exists():
+        return [], True
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines(keepends=True)
+    records = []
+    for line in lines:
+        try:
+            record = json.loads(line) if line.endswith("\n") else None
+        except json.JSONDecodeError:
+            continue
+        if isinstance(record, dict) and isinstance(record.get("step"), int):
+            records.append(record)
+    return records, len(records) == len(lines)
+
+
+class Tracker:
+    """Log scalars, images and tables of one run (a context manager; ``finish`` closes it).
+
+    ``keep_through``: the step a resumed run continues after; later records in
+    ``metrics.jsonl`` are from lost work and are dropped.
+    """
+
+    def __init__(self, cfg: Config, output_dir: Path, keep_through: int | None = None) -> None:
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
-        self._metrics = (self.output_dir / METRICS_FILE).open("a", encoding="utf-8")
+        self._metrics = MetricsFile(self.output_dir / METRICS_FILE, keep_through)
         self._wandb: Any = None  # the module, only when imported
         self._run: Any = None
         mode = os.environ.get("WANDB_MODE") or cfg.logging.wandb_mode
@@ -99,8 +162,7 @@ class Tracker:
         values = {key: _scalar(key, value) for key, value in metrics.items()}
         record = {"step": int(step), "time": time.time()}
         record.update({key: _json_number(value) for key, value in values.items()})
-        self._metrics.write(json.dumps(record, allow_nan=False) + "\n")
-        self._metrics.flush()
+        self._metrics.write(record)
         if self._run is not None:
             self._run.log({"step": int(step), **values})
 

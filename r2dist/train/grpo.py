@@ -1,4 +1,4 @@
-"""Stage 2: the GRPO controller. ``grpo_step`` reads like SPEC §3."""
+"""Stage 2: the GRPO controller. ``grpo_step`` reads like docs/method.md §3."""
 
 from __future__ import annotations
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from r2dist.config import Config
 from r2dist.data.io import load_dataset
 from r2dist.data.prompts import build_prompt_text, sft_response
+from r2dist.durable import fsync_dir, fsync_tree
 
 EVAL_SEED_OFFSET = 1_000_003  # the eval split is drawn from an independent stream
 
@@ -45,7 +46,11 @@ def synthetic_split(cache: Path, n: int, seed: int, image_size: int) -> Path:
 
 
 def prepare_model(cfg: Config, splits: dict[str, Path], output_dir: Path) -> Path | str:
-    """The model to start from: an HF id or path, or the tiny model built once per run."""
+    """The model to start from: an HF id or path, or the tiny model built once per run.
+
+    The tiny model is built in a temporary directory and renamed into place, so a
+    run killed while building it leaves nothing that a later run would take for it.
+    """
     if cfg.model.name_or_path != "tiny":
         return cfg.model.name_or_path
     from r2dist.models.loading import build_tiny
@@ -59,4 +64,13 @@ def prepare_model(cfg: Config, splits: dict[str, Path], output_dir: Path) -> Pat
     for sample in train.samples:
         corpus.append(build_prompt_text(sample, d.prompt_style, d.decimals, d.scene_hints))
         corpus.append(sft_response(sample, d.cot_style, d.decimals))
-    return build_tiny(cfg.model, corpus, out, cfg.seed)
+    for stale in out.parent.glob(f".{out.name}.tmp*"):  # killed builds (the run holds the lock)
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    build_tiny(cfg.model, corpus, tmp, cfg.seed)
+    fsync_tree(tmp)
+    if out.exists():  # a partial directory written before models were built this way
+        shutil.rmtree(out)
+    tmp.rename(out)
+    fsync_dir(out.parent)
+    return out

@@ -23,7 +23,7 @@ from r2dist.algo import (
 )
 from r2dist.config import Config
 from r2dist.models.batching import SequenceBatch, sequence_batch
-from r2dist.models.loading import load_model, load_processor
+from r2dist.models.loading import load_model, load_policy, load_processor
 from r2dist.workers.distributed import (
     all_finite,
     micro_slices,
@@ -103,7 +103,7 @@ class Learner:
         ds_config = deepspeed_config(self.spec, lc.zero_stage, bf16, lc.offload_optimizer)
         # Must stay alive while models load and train: ZeRO-3 over several ranks only.
         self._zero3 = zero3_model_context(ds_config, cfg.learner.backend, world_size)
-        self.engine = build_train_engine(cfg, load_model(policy_path, cfg.model), self.spec)
+        self.engine = build_train_engine(cfg, load_policy(policy_path, cfg.model), self.spec)
         self.reference = None
         if ref_path is not None and cfg.algorithm.kl_coef > 0:
             self.reference = load_model(ref_path, cfg.model).eval().requires_grad_(False)
@@ -141,14 +141,12 @@ class Learner:
             logits = self.engine(**micro.model_kwargs()).logits
             loss = sft_loss(logits, _labels(micro), global_num_tokens=total_tokens) * keep
             if not all_finite(loss, self.world_size):
-                return self._skip("sft", loss)
+                return self._skip_loss("sft", loss)
             # DeepSpeed averages gradients over ranks; each rank's loss is a share of the sum.
             self.engine.backward(loss * self.world_size)
             loss_sum += float(loss.detach())
-        lr = self.engine.current_lr()
-        norm = self.engine.step()
         loss_sum = sum_over_ranks({"loss": loss_sum}, self.world_size)["loss"]
-        stats = {"loss": loss_sum, "grad_norm": norm, "lr": lr, "tokens": float(total_tokens)}
+        stats = {"loss": loss_sum, **self._step("sft"), "tokens": float(total_tokens)}
         return {**stats, **self._memory_peaks("sft")}
 
     # ----------------------------------------------------------------- GRPO
@@ -167,7 +165,7 @@ class Learner:
             rows, keep = rows_or_dummy(rows)
             prompts = self.store.encode(batch.split, batch.ids[rows])
             micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
-            logp = _target_logprobs(model(**micro.model_kwargs()).logits, micro)
+            logp = _target_logprobs(model(**micro.model_kwargs()).logits, micro, self._temperature)
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
                 out.extend(logp[i][micro.target_mask[i]].cpu() for i in range(micro.num_rows))
@@ -187,53 +185,83 @@ class Learner:
         ``old_logp`` None: the batch was sampled from the current weights and is used
         once (num_iterations 1), so the old log-probs are this forward's, detached —
         the same values a separate pass would give, one forward fewer (as TRL does).
+        A skipped iteration skips its own step only: the schedule still advances
+        num_iterations times per batch, as ``stage_optim_spec`` and resume count.
         """
-        n = len(batch.ids)
-        num_tokens = sum(len(r) for r in batch.response_ids)
         self._unpark()
         advantages = advantages.to(self.device)
         stats: dict[str, float] = {}
-        micro_size = self.cfg.grpo.micro_batch_size
         for _ in range(self.cfg.algorithm.num_iterations):
-            sums: dict[str, float] = {}
-            for rows in micro_slices(n, micro_size, self.rank, self.world_size):
-                rows, keep = rows_or_dummy(rows)
-                prompts = self.store.encode(batch.split, batch.ids[rows])
-                micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
-                mask = micro.target_mask
-                logits = self.engine(**micro.model_kwargs()).logits
-                logp = _target_logprobs(logits, micro)
-                old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
-                ref = _scatter(ref_logp[rows], mask) if ref_logp else None
-                loss, parts = grpo_loss(
-                    logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
-                    norm_length=self._norm_length(), global_num_seqs=n, global_num_tokens=num_tokens,
-                )
-                loss = loss * keep
-                if not all_finite(loss, self.world_size):
-                    return self._skip("grpo", loss)
-                self.engine.backward(loss * self.world_size)
-                weight = keep * int(mask.sum()) / max(num_tokens, 1)
-                with torch.no_grad():
-                    entropy = entropy_from_logits(logits[:, :-1][mask]).mean()
-                parts = {**parts, "entropy": entropy}
-                for key, value in parts.items():
-                    sums[key] = sums.get(key, 0.0) + float(value) * weight
-                sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
-            sums = sum_over_ranks(sums, self.world_size)
-            lr = self.engine.current_lr()
-            stats = {**sums, "grad_norm": self.engine.step(), "lr": lr}
+            stats = self._grpo_iteration(batch, old_logp, ref_logp, advantages)
         peaks, self._peaks = {**self._peaks, **self._memory_peaks("update")}, {}
         return {**stats, **peaks}
+
+    def _grpo_iteration(
+        self,
+        batch: GRPOBatch,
+        old_logp: Sequence[torch.Tensor] | None,
+        ref_logp: Sequence[torch.Tensor],
+        advantages: torch.Tensor,
+    ) -> dict[str, float]:
+        """One optimizer step (taken or skipped) over this rank's rows; token-weighted stats."""
+        n = len(batch.ids)
+        num_tokens = sum(len(r) for r in batch.response_ids)
+        sums: dict[str, float] = {}
+        for rows in micro_slices(n, self.cfg.grpo.micro_batch_size, self.rank, self.world_size):
+            rows, keep = rows_or_dummy(rows)
+            prompts = self.store.encode(batch.split, batch.ids[rows])
+            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
+            mask = micro.target_mask
+            logits = self.engine(**micro.model_kwargs()).logits
+            logp = _target_logprobs(logits, micro, self._temperature)
+            old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
+            ref = _scatter(ref_logp[rows], mask) if ref_logp else None
+            loss, parts = grpo_loss(
+                logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
+                norm_length=self._norm_length(), global_num_seqs=n, global_num_tokens=num_tokens,
+            )
+            loss = loss * keep
+            if not all_finite(loss, self.world_size):
+                return self._skip_loss("grpo", loss)
+            self.engine.backward(loss * self.world_size)
+            weight = keep * int(mask.sum()) / max(num_tokens, 1)
+            with torch.no_grad():
+                entropy = entropy_from_logits(logits[:, :-1][mask], self._temperature).mean()
+            parts = {**parts, "entropy": entropy}
+            for key, value in parts.items():
+                sums[key] = sums.get(key, 0.0) + float(value) * weight
+            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+        return {**sum_over_ranks(sums, self.world_size), **self._step("grpo")}
+
+    @property
+    def _temperature(self) -> float:
+        """The sampling temperature: every log-prob the loss and the KL read, and the
+        entropy, are of softmax(logits / T), the distribution responses came from."""
+        return self.cfg.rollout.temperature
 
     def _norm_length(self) -> int:
         return self.cfg.algorithm.norm_length or self.cfg.rollout.max_new_tokens
 
-    def _skip(self, stage: str, loss: torch.Tensor) -> dict[str, float]:
-        log.warning("%s: non-finite loss (%s); skipping this optimizer step", stage, float(loss))
-        self.skipped_steps += 1
+    def _step(self, stage: str) -> dict[str, float]:
+        """The optimizer step; one the engine skipped (a non-finite gradient norm) is counted."""
+        lr = self.engine.current_lr()
+        result = self.engine.step()
+        stats = {"grad_norm": result.grad_norm, "lr": lr}
+        if result.skipped:
+            self._count_skip(stage, f"non-finite gradient norm ({result.grad_norm})")
+            stats["skipped"] = 1.0
+        return stats
+
+    def _skip_loss(self, stage: str, loss: torch.Tensor) -> dict[str, float]:
+        """Skip this step before its update: a non-finite loss (on any rank)."""
+        lr = self.engine.current_lr()
         self.engine.skip_step()
-        return {"skipped": 1.0, "lr": self.engine.current_lr()}
+        self._count_skip(stage, f"non-finite loss ({float(loss)})")
+        return {"skipped": 1.0, "lr": lr}
+
+    def _count_skip(self, stage: str, why: str) -> None:
+        log.warning("%s: %s; skipping this optimizer step", stage, why)
+        self.skipped_steps += 1
 
     # ----------------------------------------------------------------- device memory
 
@@ -308,9 +336,11 @@ def _labels(batch: SequenceBatch) -> torch.Tensor:
     return labels
 
 
-def _target_logprobs(logits: torch.Tensor, batch: SequenceBatch) -> torch.Tensor:
-    """[N, L-1]: log p(input_ids[:, t+1]) from logits[:, t]."""
-    return token_logprobs(logits[:, :-1], batch.input_ids[:, 1:])
+def _target_logprobs(
+    logits: torch.Tensor, batch: SequenceBatch, temperature: float
+) -> torch.Tensor:
+    """[N, L-1]: log p(input_ids[:, t+1]) from logits[:, t] / temperature."""
+    return token_logprobs(logits[:, :-1], batch.input_ids[:, 1:], temperature)
 
 
 def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:

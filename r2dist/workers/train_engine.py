@@ -34,6 +34,41 @@ class OptimSpec:
     micro_steps_per_step: int
 
 
+@dataclass(frozen=True)
+class StepResult:
+    """One optimizer step: the gradient norm before clipping, and whether the update was
+    skipped for a non-finite norm (the lr schedule advances either way)."""
+
+    grad_norm: float
+    skipped: bool
+
+
+def clip_bound(spec: OptimSpec) -> float:
+    """The gradient-norm bound: ``max_grad_norm`` <= 0 means no clipping, as DeepSpeed's
+    ``gradient_clipping`` does (an infinite bound scales every gradient by 1)."""
+    return spec.max_grad_norm if spec.max_grad_norm > 0 else math.inf
+
+
+def decays(name: str, param: torch.nn.Parameter) -> bool:
+    """Whether AdamW decays ``param``: biases and norm weights (fewer than 2 dims, or named
+    *bias* / *norm*) are spared, as HF Trainer and TRL do. ``ds_shape``: the full shape of
+    a parameter ZeRO-3 has already partitioned (its local data is then 1-D)."""
+    ndim = len(getattr(param, "ds_shape", param.shape))
+    lowered = name.lower()
+    return ndim >= 2 and "bias" not in lowered and "norm" not in lowered
+
+
+def param_groups(model: PreTrainedModel, weight_decay: float) -> list[dict]:
+    """AdamW groups of the trainable parameters: decayed ones, then the rest at weight decay 0
+    (empty groups left out)."""
+    trainable = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    groups = [
+        {"params": [p for n, p in trainable if decays(n, p)], "weight_decay": weight_decay},
+        {"params": [p for n, p in trainable if not decays(n, p)], "weight_decay": 0.0},
+    ]
+    return [g for g in groups if g["params"]]
+
+
 def lr_factor(spec: OptimSpec, step: int) -> float:
     """Multiplier of the base lr at optimizer step ``step`` (0-based)."""
     if step < spec.warmup_steps:
@@ -58,7 +93,7 @@ class TrainEngine(Protocol):
 
     def __call__(self, **kwargs): ...
     def backward(self, loss: torch.Tensor) -> None: ...
-    def step(self) -> float: ...
+    def step(self) -> StepResult: ...
     def skip_step(self) -> None: ...
     def current_lr(self) -> float: ...
     def save_state(self, path: Path) -> None: ...
@@ -74,11 +109,7 @@ class TorchTrainEngine:
     def __init__(self, model: PreTrainedModel, spec: OptimSpec):
         self.model = model.to(worker_device()).train()
         self.spec = spec
-        self.optimizer = torch.optim.AdamW(
-            [p for p in model.parameters() if p.requires_grad],
-            lr=spec.lr,
-            weight_decay=spec.weight_decay,
-        )
+        self.optimizer = torch.optim.AdamW(param_groups(model, spec.weight_decay), lr=spec.lr)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: lr_factor(spec, s)
         )
@@ -93,15 +124,16 @@ class TorchTrainEngine:
     def backward(self, loss: torch.Tensor) -> None:
         loss.backward()
 
-    def step(self) -> float:
-        """Clip and step; a non-finite gradient norm skips the update (returns it)."""
-        params = [p for p in self.model.parameters() if p.requires_grad]
-        norm = float(torch.nn.utils.clip_grad_norm_(params, self.spec.max_grad_norm))
-        if math.isfinite(norm):
+    def step(self) -> StepResult:
+        """Clip and step; a non-finite gradient norm skips the update."""
+        params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        norm = float(torch.nn.utils.clip_grad_norm_(params, clip_bound(self.spec)))
+        skipped = not math.isfinite(norm)
+        if not skipped:
             self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         self.scheduler.step()
-        return norm
+        return StepResult(norm, skipped)
 
     def skip_step(self) -> None:
         """Drop this step's gradients; the schedule advances as if it had run."""
@@ -118,7 +150,7 @@ class TorchTrainEngine:
         )
 
     def load_state(self, path: Path) -> None:
-        state = torch.load(path / "optimizer.pt", weights_only=False)
+        state = torch.load(path / "optimizer.pt", weights_only=True)  # tensors only: never code
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
 
@@ -147,7 +179,7 @@ def deepspeed_config(spec: OptimSpec, zero_stage: int, bf16: bool, offload: bool
         # DeepSpeed's managed accumulation, step() would update only every
         # gradient_accumulation_steps-th call.
         "managed_gradient_accumulation": False,
-        "gradient_clipping": spec.max_grad_norm,
+        "gradient_clipping": spec.max_grad_norm,  # <= 0: no clipping, as clip_bound
         "zero_optimization": zero,
         "bf16": {"enabled": bf16},
         "steps_per_print": 1 << 30,
@@ -158,21 +190,29 @@ def deepspeed_config(spec: OptimSpec, zero_stage: int, bf16: bool, offload: bool
 def ensure_single_process_group() -> None:
     """A world of one rank for DeepSpeed unless a launcher set up a larger one.
 
-    A world of one always takes a fresh port: inherited MASTER_* variables may
-    come from a parent process that is itself a rank and still holds its port
-    (a training run launched from a test, a tool or a notebook that trained).
+    The group's store listens on 127.0.0.1 only, on a socket bound and listening
+    before its port is known, so no other process can take the port in between.
+    Inherited MASTER_* variables are ignored: they may come from a parent process
+    that is itself a rank and still holds its port (a training run launched from a
+    test, a tool or a notebook that trained).
     """
     os.environ.setdefault("DS_ACCELERATOR", "cpu" if not torch.cuda.is_available() else "cuda")
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 or torch.distributed.is_initialized():
         return
     import socket
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    port = listener.getsockname()[1]
+    store = torch.distributed.TCPStore(
+        "127.0.0.1", port, 1, True, master_listen_fd=listener.detach()  # the store owns it now
+    )
     os.environ.update(
         MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK="0", LOCAL_RANK="0", WORLD_SIZE="1"
     )
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    torch.distributed.init_process_group(backend, store=store, rank=0, world_size=1)
 
 
 class DeepSpeedTrainEngine:
@@ -192,11 +232,7 @@ class DeepSpeedTrainEngine:
         if not torch.distributed.is_initialized():
             deepspeed.init_distributed(dist_backend="nccl" if torch.cuda.is_available() else "gloo")
         self.spec = spec
-        optimizer = torch.optim.AdamW(
-            [p for p in model.parameters() if p.requires_grad],
-            lr=spec.lr,
-            weight_decay=spec.weight_decay,
-        )
+        optimizer = torch.optim.AdamW(param_groups(model, spec.weight_decay), lr=spec.lr)
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(spec, s))
         self.engine, self.optimizer, _, self.scheduler = deepspeed.initialize(
             model=model,
@@ -217,10 +253,17 @@ class DeepSpeedTrainEngine:
     def backward(self, loss: torch.Tensor) -> None:
         self.engine.backward(loss, scale_wrt_gas=False)
 
-    def step(self) -> float:
+    def step(self) -> StepResult:
+        """DeepSpeed skips an update whose gradient norm is not finite (its overflow check,
+        counted in ``engine.skipped_steps``) and then leaves the lr schedule behind: it is
+        advanced here, as the torch backend does."""
+        before = self.engine.skipped_steps
         self.engine.step()
+        skipped = self.engine.skipped_steps > before
+        if skipped:
+            self.scheduler.step()
         norm = self.engine.get_global_grad_norm()
-        return float(norm) if norm is not None else float("nan")
+        return StepResult(float(norm) if norm is not None else float("nan"), skipped)
 
     def skip_step(self) -> None:
         """Drop this step's gradients; the schedule advances as if it had run.

@@ -26,7 +26,14 @@ from tqdm import tqdm
 from r2dist.data.cot.http_client import EndpointError
 from r2dist.data.cot.template import template_cot
 from r2dist.data.cot.validate import check_answer, validate_cot_rules
-from r2dist.data.io import SAMPLES_FILE, DatasetError, DatasetWriter, iter_jsonl, load_dataset
+from r2dist.data.io import (
+    SAMPLES_FILE,
+    Dataset,
+    DatasetError,
+    DatasetWriter,
+    iter_jsonl,
+    load_dataset,
+)
 from r2dist.data.prompts import format_response, parse_response
 from r2dist.data.schema import Sample
 
@@ -158,10 +165,10 @@ def _fsync_path(path: Path) -> None:
 
 
 def _process(
-    sample: Sample, root: Path, teacher: Teacher, validator: Validator, sink: _Sink, decimals: int
+    sample: Sample, ds: Dataset, teacher: Teacher, validator: Validator, sink: _Sink, decimals: int
 ) -> tuple[str, str]:
     """Teach, validate and record one sample; returns (outcome, reason)."""
-    path = root / sample.image
+    path = ds.image_path(sample)  # inside the input dataset: nothing else is read or sent
     ext = path.suffix.lower().lstrip(".") or "png"
     image = path.read_bytes()
     mime = _MIME.get(ext, "application/octet-stream")
@@ -198,7 +205,8 @@ def build_cot(
 
     ``decimals``: the precision answers are printed with (the answer check's tolerance).
 
-    Raises DatasetError for a malformed input or output dataset.
+    Raises DatasetError for a malformed input or output dataset (an image path
+    leaving the input directory included: nothing is read, copied or sent then).
     """
     ds = load_dataset(in_dir)
     out = Path(out_dir)
@@ -218,7 +226,7 @@ def build_cot(
         tqdm(total=len(pending), disable=not progress, unit="sample") as bar,
     ):
         futures = [
-            pool.submit(_process, s, ds.root, teacher, validator, sink, decimals) for s in pending
+            pool.submit(_process, s, ds, teacher, validator, sink, decimals) for s in pending
         ]
         try:
             for fut in as_completed(futures):

@@ -18,7 +18,7 @@ from r2dist.data.prompts import cues
 from r2dist.data.schema import WAYPOINT_DT, Sample
 
 HORIZON_S = 3.0
-EGO_LENGTH, EGO_WIDTH = 4.084, 1.85  # SPEC §5 ego box
+EGO_LENGTH, EGO_WIDTH = 4.084, 1.85  # docs/method.md §5 ego box
 MAX_ACCEL, MAX_BRAKE = 3.0, 6.0  # m/s^2 a passenger car can comfortably / safely do
 _SEG_EPS = 1e-3  # m: shorter segments carry the previous heading
 
@@ -45,6 +45,7 @@ class Motion:
     y_next: float
     x_end: float  # ... and at t + 3 s (stopping, not reversing)
     y_end: float
+    ax_peak: float  # largest |ax| among the rounded history values
 
 
 def motion(sample: Sample, decimals: int) -> Motion:
@@ -54,8 +55,8 @@ def motion(sample: Sample, decimals: int) -> Motion:
     ax_mean, ay_mean = sum(ax) / len(ax), sum(ay) / len(ay)
     ax_avg, ay_avg = rnd(ax_mean, d), rnd(ay_mean, d)
     v0 = rnd(sample.speed, d)
-    x_next, y_next = _const_accel(v0, ax_avg, ay_avg, dt)
-    x_end, y_end = _const_accel(v0, ax_avg, ay_avg, HORIZON_S)
+    x_next, y_next = const_accel(v0, ax_avg, ay_avg, dt)
+    x_end, y_end = const_accel(v0, ax_avg, ay_avg, HORIZON_S)
     return Motion(
         n=len(ax),
         ax=ax,
@@ -70,10 +71,11 @@ def motion(sample: Sample, decimals: int) -> Motion:
         y_next=rnd(y_next, d),
         x_end=rnd(x_end, d),
         y_end=rnd(y_end, d),
+        ax_peak=max(abs(a) for a in ax),
     )
 
 
-def _const_accel(v0: float, ax: float, ay: float, t: float) -> tuple[float, float]:
+def const_accel(v0: float, ax: float, ay: float, t: float) -> tuple[float, float]:
     """Ego-frame position after ``t`` s (heading 0 now, so vy = 0); a braking car stops."""
     if ax < 0 and v0 + ax * t < 0:
         t_x = v0 / -ax
@@ -182,6 +184,13 @@ def scene(sample: Sample) -> Scene:
         pedestrian_distance=num("pedestrian_distance"),
         from_agents=from_agents,
     )
+
+
+def lead_position(sc: Scene) -> float | None:
+    """Where the lead vehicle is after the horizon at its current speed (None: unknown)."""
+    if sc.lead_gap is None or sc.lead_speed is None:
+        return None
+    return sc.lead_gap + sc.lead_speed * HORIZON_S
 
 
 def _nearest_ahead(

@@ -1,25 +1,33 @@
-"""A minimal OpenAI-compatible chat-completions client on the standard library.
+"""An OpenAI-compatible chat-completions client on httpx, careful with credentials.
 
 Teachers and judges are long batch jobs against endpoints that time out, throttle
 and restart (a vLLM server, a hosted API), so every call retries transient
 failures with capped exponential backoff and seeded jitter, and reports a final
 failure as ``EndpointError`` for the caller to record, never as a crash.
+
+Credentials (the API key; a ``user:password@`` in the URL) go to the endpoint's
+own origin (scheme, host, port) only: a redirect to any other origin is refused
+before a byte is sent there (httpx would drop the Authorization header on such
+a redirect, but not the body, which carries the image). Every message the
+client writes, and so every ``failed.jsonl`` line and log, names the URL without
+its credentials or query string and never quotes a secret.
 """
 
 from __future__ import annotations
 
 import base64
-import http.client
 import json
 import os
 import random
 import threading
 import time
-import urllib.error
-import urllib.request
 from typing import Any
+from urllib.parse import parse_qsl, urlsplit, urlunsplit
+
+import httpx
 
 _RETRY_STATUS = {408, 409, 429}  # plus every 5xx
+_HIDDEN = "***"
 
 
 class EndpointError(RuntimeError):
@@ -29,9 +37,33 @@ class EndpointError(RuntimeError):
 def chat_url(url: str) -> str:
     """Accept a base (``http://host:8000/v1``) or the full ``.../chat/completions`` URL."""
     if not url.startswith(("http://", "https://")):
-        raise ValueError(f"expected an http(s) URL, got {url!r}")
-    url = url.rstrip("/")
-    return url if url.endswith("/chat/completions") else url + "/chat/completions"
+        raise ValueError(f"expected an http(s) URL, got {redact_url(url)!r}")
+    parts = urlsplit(url)
+    path = parts.path.rstrip("/")
+    if not path.endswith("/chat/completions"):
+        path += "/chat/completions"
+    return urlunsplit(parts._replace(path=path, fragment=""))
+
+
+def redact_url(url: str) -> str:
+    """``url`` without its user info and query string: fit to be written down."""
+    parts = urlsplit(url)
+    userinfo, _, hostport = parts.netloc.rpartition("@")
+    netloc = f"{_HIDDEN}@{hostport}" if userinfo else hostport
+    query = _HIDDEN if parts.query else ""
+    return urlunsplit((parts.scheme, netloc, parts.path, query, ""))
+
+
+def _basic(username: str | None, password: str | None) -> str | None:
+    """The Basic credentials httpx derives from a URL's user info (to hide them too)."""
+    if not (username or password):
+        return None
+    return base64.b64encode(f"{username or ''}:{password or ''}".encode()).decode()
+
+
+def _origin(url: httpx.URL) -> tuple[str, str, int | None]:
+    default = {"http": 80, "https": 443}.get(url.scheme)
+    return url.scheme, url.host, url.port or default
 
 
 def image_part(image: bytes, mime: str) -> dict[str, Any]:
@@ -56,6 +88,7 @@ class ChatClient:
         seed: int = 0,
     ) -> None:
         self.url = chat_url(url)
+        self.shown_url = redact_url(self.url)
         self.model = model
         self.api_key = api_key
         self.timeout = timeout
@@ -64,6 +97,21 @@ class ChatClient:
         self.max_backoff = max_backoff
         self._rng = random.Random(seed)
         self._rng_lock = threading.Lock()
+        parts = urlsplit(self.url)
+        query_values = [v for _, v in parse_qsl(parts.query)]
+        basic = _basic(parts.username, parts.password)  # what httpx sends for URL user info
+        secrets = (api_key, parts.username, parts.password, basic, *query_values)
+        self._secrets = [s for s in secrets if s and len(s) >= 4]
+        self._origin = _origin(httpx.URL(self.url))
+        # trust_env=False: no proxy, netrc or certificate settings from the environment
+        # change where requests go or which credentials they carry.
+        self._http = httpx.Client(
+            timeout=timeout,
+            follow_redirects=True,
+            max_redirects=5,
+            trust_env=False,
+            event_hooks={"request": [self._same_origin]},
+        )
 
     @classmethod
     def from_env(
@@ -93,34 +141,44 @@ class ChatClient:
             jitter = 1.0 + self._rng.random()
         return min(self.max_backoff, self.backoff * 2 ** (attempt - 1)) * jitter
 
+    def _same_origin(self, request: httpx.Request) -> None:
+        """httpx's request hook: refuse (before sending) any request that left the origin."""
+        if _origin(request.url) != self._origin:
+            raise _Fatal(
+                f"{self.shown_url} redirected to another origin, {redact_url(str(request.url))}; "
+                "not followed, so neither the key nor the data leave the endpoint's origin "
+                "(give the final URL instead)"
+            )
+
+    def _scrub(self, text: str) -> str:
+        """``text`` (a server's reply, an exception) with every secret of this client hidden."""
+        for secret in self._secrets:
+            text = text.replace(secret, _HIDDEN)
+        return text
+
     def _post(self, body: bytes) -> Any:
         headers = {"Content-Type": "application/json"}
         if self.api_key:
             headers["Authorization"] = f"Bearer {self.api_key}"
-        req = urllib.request.Request(self.url, data=body, headers=headers, method="POST")
         try:
-            with urllib.request.urlopen(req, timeout=self.timeout) as resp:
-                raw = resp.read()
-        except urllib.error.HTTPError as e:
-            detail = e.read()[:200].decode("utf-8", "replace")
-            err = f"HTTP {e.code} from {self.url}: {detail}"
-            raise (_Retryable if e.code >= 500 or e.code in _RETRY_STATUS else _Fatal)(
-                err
-            ) from None
-        except (
-            TimeoutError,
-            urllib.error.URLError,
-            ConnectionError,
-            http.client.HTTPException,
-        ) as e:
-            reason = getattr(e, "reason", e)
-            if isinstance(reason, TimeoutError):
-                raise _Retryable(f"{self.url} timed out (timeout {self.timeout}s)") from None
-            raise _Retryable(f"request to {self.url} failed: {reason!r}") from None
+            resp = self._http.post(self.url, content=body, headers=headers)
+        except httpx.TimeoutException:
+            raise _Retryable(f"{self.shown_url} timed out (timeout {self.timeout}s)") from None
+        except (httpx.TooManyRedirects, httpx.UnsupportedProtocol) as e:
+            raise _Fatal(f"request to {self.shown_url} failed: {self._scrub(str(e))}") from None
+        except httpx.TransportError as e:
+            reason = self._scrub(f"{type(e).__name__}: {e}")
+            raise _Retryable(f"request to {self.shown_url} failed: {reason}") from None
+        if resp.status_code >= 300:
+            detail = self._scrub(resp.text[:200])
+            err = f"HTTP {resp.status_code} from {self.shown_url}: {detail}"
+            retry = resp.status_code >= 500 or resp.status_code in _RETRY_STATUS
+            raise (_Retryable if retry else _Fatal)(err)
         try:
-            return json.loads(raw)
+            return resp.json()
         except (json.JSONDecodeError, UnicodeDecodeError):
-            raise _Retryable(f"reply from {self.url} is not JSON: {raw[:100]!r}") from None
+            raw = self._scrub(resp.text[:100])
+            raise _Retryable(f"reply from {self.shown_url} is not JSON: {raw!r}") from None
 
 
 class _Retryable(Exception):

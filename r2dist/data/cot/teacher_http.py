@@ -3,7 +3,7 @@
 It gets the paper's appendix prompt ("Detailed Prompts to Generate CoT Data")
 filled with the sample's instruction, past status, task and true answer, plus the
 image; the answer is given so that the chain explains the recorded future rather
-than guessing one (SPEC §2).
+than guessing one (docs/method.md §2).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every number is derived from the sample (``facts``) and printed with the given
 decimals, so the rules validator can check the chain exactly; the recommended
 action and the final trajectory come from the ground-truth future, as a teacher
-shown the answer would explain it (SPEC §2).
+shown the answer would explain it (docs/method.md §2).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from r2dist.data.cot.facts import (
     Motion,
     Plan,
     Scene,
+    lead_position,
     motion,
     plan,
     scene,
@@ -139,9 +140,8 @@ def _logic(sc: Scene, mo: Motion, pl: Plan, d: int) -> list[str]:
     f = lambda v: fmt(v, d)  # noqa: E731
     lines = ["Hmm, now the safety checks. If following this trajectory, will the vehicle:"]
     lines.append(f"- Run a red light? -> {_red_light_check(sc, pl, d)}")
-    collides = pl.collides
-    if sc.lead_gap is not None and sc.lead_speed is not None:
-        lead_end = sc.lead_gap + sc.lead_speed * HORIZON_S
+    collides, lead_end = pl.collides, lead_position(sc)
+    if lead_end is not None:
         collides = collides or pl.x_end >= lead_end
         margin = (
             f"in {fmt(HORIZON_S, 1)}s the car ahead moves to {f(lead_end)}m and I reach "
@@ -229,7 +229,6 @@ def _reflection(mo: Motion, pl: Plan, d: int) -> list[str]:
     f = lambda v: fmt(v, d)  # noqa: E731
     need = pl.accel_needed
     bound = f"at most {fmt(MAX_ACCEL, 1)}" if need >= 0 else f"braking up to {fmt(MAX_BRAKE, 1)}"
-    peak = max(abs(a) for a in mo.ax)
     lines = [
         "Wait, let me double-check the plan.",
         f"- Assumption check: the final position (x={f(pl.x_end)}, y={f(pl.y_end)}) lies "
@@ -237,7 +236,7 @@ def _reflection(mo: Motion, pl: Plan, d: int) -> list[str]:
         f"{f(pl.path_length)}/{fmt(HORIZON_S, 1)} = {f(pl.avg_speed)}m/s",
         f"- From v0 = {f(mo.v0)}m/s that needs a constant acceleration of "
         f"2*({f(pl.path_length)} - {f(mo.v0)}*{fmt(HORIZON_S, 1)})/{fmt(HORIZON_S, 1)}^2 = "
-        f"{f(need)}m/s^2; the history peaks at {f(peak)}m/s^2 in magnitude and a car manages {bound}m/s^2",
+        f"{f(need)}m/s^2; the history peaks at {f(mo.ax_peak)}m/s^2 in magnitude and a car manages {bound}m/s^2",
         f"- Is this speed achievable with the vehicle's acceleration history? -> "
         f"{'yes' if pl.achievable else 'no'}",
     ]

@@ -1,19 +1,57 @@
 """The rules validator: every number a chain states is checked against the sample.
 
-A chain that quotes a wrong speed or a wrong average teaches the model to invent
-numbers, so one such error rejects the chain, with the reason. Values are
-compared within half a unit of the last printed decimal.
+A chain that quotes a wrong speed or a wrong gap teaches the model to invent
+numbers, so one such error rejects the chain, with the reason.
+
+What is checked. The response must parse with the strict reader of
+``r2dist.driving.answer`` (the format reward), so no kept target scores format 0,
+and its answer must be the ground truth. In the chain: the section headers; every
+past state quoted with ``v=`` and ``a=(ax, ay)``; the average accelerations (both
+required) with the terms and count of their sums; and each number in the
+phrases of the chain the template teacher writes (``_CLAIMS``: the steering
+angle, the lead's gap, speed and position in 3 s, the light and crossing
+distances, the count of past points, v0, the predicted speed and positions, the
+3 s extrapolation and drift, the plan's end, final speed, path length, average
+speed, needed acceleration and margins, the history's peak, the constants dt,
+3 s and the acceleration limits, the restated final trajectory, and the brief
+style's numbers). A template chain states no number outside these, so each of
+its numbers is checked; a URL teacher's chain is checked wherever it uses them,
+and a number it states in other words is left to the judge.
+
+Tolerance. A stated number passes within ``tolerance(decimals)``: half a unit of
+the last of ``decimals`` digits (plus 1e-9 for float noise) of the value it names.
+That value is the sample's own for a quoted input (history, cues, answer,
+constants) and for what the template derives from the answer and the cues (path
+length, margins, ...). A result of the motion arithmetic (predicted speed and
+positions) may instead follow from the chain's own stated v0 and averages (each
+already checked): an average of exactly x.xx5 may be rounded either way.
 """
 
 from __future__ import annotations
 
+import itertools
 import re
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-from r2dist.data.cot.facts import motion
+from r2dist.data.cot.facts import (
+    HORIZON_S,
+    MAX_ACCEL,
+    MAX_BRAKE,
+    Motion,
+    Plan,
+    Scene,
+    const_accel,
+    lead_position,
+    motion,
+    plan,
+    scene,
+)
 from r2dist.data.prompts import fmt, parse_response
 from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT, Sample
+from r2dist.driving.answer import parse_answer
 
 NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _NUM_RE = re.compile(NUM)
@@ -33,7 +71,20 @@ _AX_AVG = r"(?:\bax_avg|a_\{?x_\{?avg\}?\}?)"
 _AY_AVG = r"(?:\bay_avg|a_\{?y_\{?avg\}?\}?)"
 _A_AVG = re.compile(rf"\ba_avg\s*=\s*\(\s*({NUM})\s*,\s*({NUM})\s*\)")
 _V0 = re.compile(rf"\bv_?0\s*=\s*({NUM})")
+_SUM = re.compile(rf"\b(a[xy])_avg\s*=\s*\(\s*({NUM}(?:\s*[-+]\s*{NUM})*)\s*\)\s*/\s*({NUM})\s*=")
+_PAIR = rf"\(\s*{NUM}\s*,\s*{NUM}\s*\)"
+_RESTATED = re.compile(rf"final\s+trajectory\s+is\s+({_PAIR}(?:\s*,\s*{_PAIR})*)", re.I)
 _T_MATCH = 0.051  # s: a printed time label (1 decimal) names the nearest history point
+_Expected = float | tuple[float, ...] | None  # a value, or the values that are right
+_STRICT = (
+    "not in the strict answer format of r2dist.driving.answer "
+    "(6 plain decimals within 1000 m, each tag once)"
+)
+
+
+def tolerance(decimals: int) -> float:
+    """How far a stated number may be from the value it names."""
+    return 0.5 * 10.0**-decimals + 1e-9
 
 
 def validate_cot_rules(
@@ -44,15 +95,15 @@ def validate_cot_rules(
     ``expect_sections``: 4 (full), 3 (no reflection: section 4 must be absent) or
     0 (no structure: not checked). Brief chains use ``obs: calc: logic: check:``.
     """
-    parsed = parse_response(response)
-    if parsed is None:
-        return False, "not in the answer format <think>...</think><answer>(x, y), ...</answer>"
-    think, pts = parsed
-    tol = 0.5 * 10.0**-decimals + 1e-9
+    reason = check_answer(sample, response, decimals)
+    if reason:
+        return False, reason
+    think = parse_response(response)[0]  # type: ignore[index]  # checked above
+    facts = _facts(sample, think, expect_sections, decimals)
     for check in (
-        lambda: _check_answer(sample, pts, tol, decimals),
         lambda: _check_sections(think, expect_sections),
-        lambda: _check_motion(sample, _motion_text(think, expect_sections), tol, decimals),
+        lambda: _check_motion(facts),
+        lambda: _check_claims(think, facts),
     ):
         reason = check()
         if reason:
@@ -61,24 +112,31 @@ def validate_cot_rules(
 
 
 def check_answer(sample: Sample, response: str, decimals: int = 2) -> str:
-    """ "" when the response is in the answer format with the target waypoints, else why not."""
+    """ "" when the response is in the strict answer format with the target waypoints,
+    else why not."""
     parsed = parse_response(response)
     if parsed is None:
         return "not in the answer format <think>...</think><answer>(x, y), ...</answer>"
-    return _check_answer(sample, parsed[1], 0.5 * 10.0**-decimals + 1e-9, decimals)
+    reason = _check_points(sample, parsed[1], "final answer", tolerance(decimals), decimals)
+    if not reason and parse_answer(response, strict=True) is None:
+        return _STRICT
+    return reason
 
 
-def _check_answer(sample: Sample, pts: np.ndarray, tol: float, d: int) -> str:
+def _check_points(sample: Sample, pts: np.ndarray, what: str, tol: float, d: int) -> str:
     if len(pts) != NUM_WAYPOINTS:
-        return f"answer has {len(pts)} waypoints, expected {NUM_WAYPOINTS}"
+        return f"{what} has {len(pts)} waypoints, expected {NUM_WAYPOINTS}"
     err = np.abs(pts - np.asarray(sample.future))
     if err.max() > tol:
         k, c = np.unravel_index(int(err.argmax()), err.shape)
         return (
-            f"final answer waypoint {k + 1} {'xy'[c]} stated {fmt(pts[k, c], d)}, "
+            f"{what} waypoint {k + 1} {'xy'[c]} stated {fmt(pts[k, c], d)}, "
             f"target {fmt(sample.future[k, c], d)}"
         )
     return ""
+
+
+# ----------------------------------------------------------------------------- sections
 
 
 def _section_starts(think: str) -> dict[int, int]:
@@ -127,32 +185,102 @@ def _motion_text(think: str, expect: int) -> str:
     return think[starts[2] : min(later) if later else len(think)]
 
 
-def _check_motion(sample: Sample, text: str, tol: float, d: int) -> str:
-    mo = motion(sample, d)
-    reason = _check_states(sample, text, tol, d)
+# ----------------------------------------------------------------------------- facts
+
+
+@dataclass(frozen=True)
+class _Facts:
+    """What a chain's numbers are checked against."""
+
+    sample: Sample
+    d: int
+    tol: float
+    scene: Scene
+    motion: Motion
+    plan: Plan
+    motion_text: str
+    stated: dict[str, float | None]  # the chain's averages, v0 and v_pred
+
+    def inputs(self) -> list[tuple[float, float, float]]:
+        """(v0, ax, ay) as the sample prints them (first), and as the chain states them."""
+        mo = self.motion
+
+        def both(fact: float, key: str) -> tuple[float, ...]:
+            stated = self.stated[key]
+            return tuple(dict.fromkeys((fact, fact if stated is None else stated)))
+
+        return list(
+            itertools.product(both(mo.v0, "v0"), both(mo.ax_avg, "ax"), both(mo.ay_avg, "ay"))
+        )
+
+    def position(self, t: float, axis: int) -> tuple[float, ...]:
+        """The constant-acceleration x (axis 0) or y (1) after ``t`` s, per ``inputs``."""
+        return tuple(const_accel(v0, ax, ay, t)[axis] for v0, ax, ay in self.inputs())
+
+
+def _facts(sample: Sample, think: str, expect: int, d: int) -> _Facts:
+    text = _motion_text(think, expect)
+    return _Facts(
+        sample=sample,
+        d=d,
+        tol=tolerance(d),
+        scene=scene(sample),
+        motion=motion(sample, d),
+        plan=plan(sample, d),
+        motion_text=text,
+        stated=_stated_averages(text),
+    )
+
+
+def _mismatch(what: str, stated: float, expected: _Expected, f: _Facts) -> str:
+    """ "" when ``stated`` is within tolerance of the expected value (or of one of them)."""
+    if expected is None:
+        return f"{what} stated {fmt(stated, f.d)}, but the sample has none"
+    options = expected if isinstance(expected, tuple) else (expected,)
+    if any(abs(stated - e) <= f.tol for e in options):
+        return ""
+    return f"{what} stated {fmt(stated, f.d)}, expected {fmt(options[0], f.d)}"
+
+
+# ----------------------------------------------------------------------------- motion
+
+
+def _check_motion(f: _Facts) -> str:
+    reason = _check_states(f.sample, f.motion_text, f.tol, f.d)
     if reason:
         return reason
-    stated = _stated_averages(text)
-    if stated["ax"] is None or stated["ay"] is None:
+    st, mo = f.stated, f.motion
+    if st["ax"] is None or st["ay"] is None:
         return "motion modeling states no average acceleration (ax_avg, ay_avg)"
-    # Averages against the exact mean of the printed values; the prediction against
-    # the chain's own (already checked) average, so either rounding passes.
-    v0 = mo.v0 if stated["v0"] is None else stated["v0"]
-    computed = {
-        "ax": mo.ax_mean,
-        "ay": mo.ay_mean,
-        "v0": sample.speed,
-        "v_pred": max(0.0, v0 + stated["ax"] * WAYPOINT_DT),
-    }
-    for key, what in (
-        ("ax", "average acceleration ax"),
-        ("ay", "average acceleration ay"),
-        ("v0", "current speed v0"),
-        ("v_pred", "predicted speed v_pred"),
+    # Averages against the exact mean of the printed values, so either rounding passes.
+    for key, what, mean in (
+        ("ax", "average acceleration ax", mo.ax_mean),
+        ("ay", "average acceleration ay", mo.ay_mean),
     ):
-        value = stated[key]
-        if value is not None and abs(value - computed[key]) > tol:
-            return f"{what} stated {fmt(value, d)}, computed {fmt(computed[key], d)}"
+        if abs(st[key] - mean) > f.tol:  # type: ignore[operator]
+            return f"{what} stated {fmt(st[key], f.d)}, computed {fmt(mean, f.d)}"
+    if st["v_pred"] is not None:
+        preds = [max(0.0, v0 + ax * WAYPOINT_DT) for v0, ax, _ in f.inputs()]
+        if all(abs(st["v_pred"] - p) > f.tol for p in preds):
+            return f"predicted speed v_pred stated {fmt(st['v_pred'], f.d)}, computed {fmt(preds[0], f.d)}"
+    return _check_sums(f)
+
+
+def _check_sums(f: _Facts) -> str:
+    """``ax_avg = (a1 + a2 - a3)/n = ...``: the terms are the printed history values."""
+    for m in _SUM.finditer(f.motion_text):
+        axis = m.group(1)
+        terms = [float(t) for t in _NUM_RE.findall(re.sub(r"\s+", "", m.group(2)))]
+        values = f.motion.ax if axis == "ax" else f.motion.ay
+        reason = _mismatch(f"{axis}_avg count", float(m.group(3)), float(len(values)), f)
+        if reason:
+            return reason
+        if len(terms) != len(values):
+            return f"{axis}_avg sums {len(terms)} terms, the history has {len(values)}"
+        for k, (term, value) in enumerate(zip(terms, values, strict=True), start=1):
+            reason = _mismatch(f"{axis}_avg term {k}", term, value, f)
+            if reason:
+                return reason
     return ""
 
 
@@ -214,6 +342,144 @@ def _state_index(line: str, seq: int, sample: Sample) -> tuple[int | None, str]:
         k = int(m.group(1))
         return (k - 1 if 1 <= k <= len(hist) else None), f"t_{k}"
     return (seq if seq < len(hist) else None), f"#{seq + 1}"
+
+
+# ----------------------------------------------------------------------------- claims
+
+_Group = tuple[str, Callable[[_Facts], _Expected]]
+
+
+def _claim(pattern: str, *groups: _Group) -> tuple[re.Pattern[str], tuple[_Group, ...]]:
+    r"""A phrase whose k-th number (group k) names the k-th value of ``groups``.
+
+    In ``pattern`` a space is optional whitespace, NUM a number and SIGNED a number
+    after a spaced sign (``- 0.45``); write ``\s+`` where words must be apart.
+    """
+    regex = pattern.replace(" ", r"\s*").replace("SIGNED", rf"([-+]\s*{NUM})")
+    return re.compile(regex.replace("NUM", f"({NUM})"), re.I), groups
+
+
+def _margin(f: _Facts) -> float | None:
+    lead = lead_position(f.scene)
+    return None if lead is None else lead - f.plan.x_end
+
+
+_DT: _Group = ("dt", lambda f: WAYPOINT_DT)
+_HORIZON: _Group = ("horizon", lambda f: HORIZON_S)
+_X_END: _Group = ("plan end x", lambda f: f.plan.x_end)
+_V_END: _Group = ("final speed", lambda f: f.plan.v_end)
+_PATH: _Group = ("path length", lambda f: f.plan.path_length)
+_AVG_SPEED: _Group = ("average speed", lambda f: f.plan.avg_speed)
+_LEAD_GAP: _Group = ("lead gap", lambda f: f.scene.lead_gap)
+_V0_GROUP: _Group = ("v0", lambda f: f.sample.speed)
+
+# Each phrase is one the template writes (template.py), in the order it writes them.
+_CLAIMS = (
+    _claim(
+        r"steering(?:\s+wheel)?\s+angle [:=] NUM rad",
+        ("steering angle", lambda f: f.sample.current.steering),
+    ),
+    _claim(r"obstacles\s+ahead: a\s+(?:car|road\s+user)\s+NUM m\s+ahead", _LEAD_GAP),
+    _claim(r"\bahead, moving\s+at\s+NUM m/s", ("lead speed", lambda f: f.scene.lead_speed)),
+    _claim(
+        r"pedestrian\s+crossing\s+the\s+road\s+NUM m\s+ahead",
+        ("pedestrian distance", lambda f: f.scene.pedestrian_distance),
+    ),
+    _claim(
+        r"light\s+detected\s+NUM m\s+ahead", ("light distance", lambda f: f.scene.light_distance)
+    ),
+    _claim(
+        r"\b(?:the|with)\s+NUM\s+(?:past\s+)?time\s+points",
+        ("past time points", lambda f: float(f.motion.n)),
+    ),
+    _claim(r"\bv_?0 = NUM", _V0_GROUP),
+    _claim(
+        r"\bv_pred = v0 \+ ax_avg \* dt = NUM SIGNED \* NUM =",
+        _V0_GROUP,
+        ("v_pred's ax_avg", lambda f: tuple(ax for _, ax, _ in f.inputs())),
+        _DT,
+    ),
+    _claim(
+        r"\bx\(t \+ NUM s?\) = v0 \* dt \+ 0\.5 \* ax_avg \* dt \^ 2 = NUM",
+        _DT,
+        ("x(t+dt)", lambda f: f.position(WAYPOINT_DT, 0)),
+    ),
+    _claim(
+        r"\by\(t \+ NUM s?\) = 0\.5 \* ay_avg \* dt \^ 2 = NUM",
+        _DT,
+        ("y(t+dt)", lambda f: f.position(WAYPOINT_DT, 1)),
+    ),
+    _claim(
+        r"holding\s+this\s+acceleration\s+for\s+NUM s\s+gives\s+x = NUM m, y = NUM",
+        _HORIZON,
+        ("x at 3 s", lambda f: f.position(HORIZON_S, 0)),
+        ("y at 3 s", lambda f: f.position(HORIZON_S, 1)),
+    ),
+    _claim(r"drifts\s+NUM m\s+sideways", ("drift at 3 s", lambda f: f.position(HORIZON_S, 1))),
+    _claim(r"path\s+ends\s+NUM m\s+to\s+the", ("plan end y", lambda f: f.plan.y_end)),
+    _claim(r"plan\s+slows\s+to\s+NUM m/s", _V_END),
+    _claim(
+        r"plan\s+ends\s+at\s+NUM m, (?:past|before)\s+the\s+light\s+at\s+NUM m",
+        _X_END,
+        ("light distance", lambda f: f.scene.light_distance),
+    ),
+    _claim(
+        r"plan\s+ends\s+at\s+NUM m, (?:past|before)\s+the\s+crossing\s+at\s+NUM m",
+        _X_END,
+        ("pedestrian distance", lambda f: f.scene.pedestrian_distance),
+    ),
+    _claim(
+        r"in\s+NUM s\s+the\s+car\s+ahead\s+moves\s+to\s+NUM m\s+and\s+I\s+reach\s+NUM m, a\s+margin\s+of\s+NUM m",
+        _HORIZON,
+        ("lead position at 3 s", lambda f: lead_position(f.scene)),
+        _X_END,
+        ("margin to the lead", _margin),
+    ),
+    _claim(
+        r"closest\s+road\s+user\s+stays\s+NUM m",
+        ("closest road user", lambda f: f.plan.closest_agent),
+    ),
+    _claim(r"conclusion: (?:reduce\s+speed\s+to|accelerate\s+to|keep\s+about)\s+NUM m/s", _V_END),
+    _claim(
+        r"final\s+position \( x = NUM , y = NUM \)", _X_END, ("plan end y", lambda f: f.plan.y_end)
+    ),
+    _claim(r"lies\s+NUM m\s+along\s+the\s+path", _PATH),
+    _claim(r"average\s+speed\s+of\s+NUM / NUM = NUM", _PATH, _HORIZON, _AVG_SPEED),
+    _claim(
+        r"acceleration\s+of\s+NUM \* \( NUM - NUM \* NUM \) / NUM \^ 2 = NUM",
+        ("factor 2", lambda f: 2.0),
+        _PATH,
+        _V0_GROUP,
+        _HORIZON,
+        _HORIZON,
+        ("needed acceleration", lambda f: f.plan.accel_needed),
+    ),
+    _claim(
+        r"peaks\s+at\s+NUM m/s\^2\s+in\s+magnitude",
+        ("history peak |ax|", lambda f: f.motion.ax_peak),
+    ),
+    _claim(r"manages\s+at\s+most\s+NUM m/s\^2", ("acceleration limit", lambda f: MAX_ACCEL)),
+    _claim(r"manages\s+braking\s+up\s+to\s+NUM m/s\^2", ("braking limit", lambda f: MAX_BRAKE)),
+    # the brief style (template._brief)
+    _claim(r"\bobs:[^\n]*?,\s+lead\s+NUM", _LEAD_GAP),
+    _claim(r"\blogic: (?:slow\s+to|speed\s+up\s+to|keep)\s+NUM", _V_END),
+    _claim(r"\bcheck: NUM\s+(?:ok|hard)\b", _AVG_SPEED),
+)
+
+
+def _check_claims(think: str, f: _Facts) -> str:
+    for pattern, groups in _CLAIMS:
+        for m in pattern.finditer(think):
+            for k, (what, expected) in enumerate(groups, start=1):
+                reason = _mismatch(what, float(re.sub(r"\s+", "", m.group(k))), expected(f), f)
+                if reason:
+                    return reason
+    for m in _RESTATED.finditer(think):
+        pts = np.asarray(_NUM_RE.findall(m.group(1)), dtype=np.float64).reshape(-1, 2)
+        reason = _check_points(f.sample, pts, "restated trajectory", f.tol, f.d)
+        if reason:
+            return reason
+    return ""
 
 
 def expected_sections(style: str) -> int:

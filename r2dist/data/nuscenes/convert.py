@@ -1,4 +1,4 @@
-"""nuScenes keyframes -> r2dist samples (SPEC §1, §6).
+"""nuScenes keyframes -> r2dist samples (docs/method.md §1, §6).
 
 One sample per keyframe that has at least ``min_history`` keyframes up to and
 including it (finite differences need three) and six after it in its scene
@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from r2dist.data.confine import PathEscape, inside
 from r2dist.data.io import DatasetWriter
 from r2dist.data.nuscenes import cues
 from r2dist.data.nuscenes.can_bus import CanBusSteering
@@ -74,11 +75,19 @@ def scene_keyframes(db: NuScenesTables, scene: Record, pose_channel: str) -> lis
                 utime=int(sd["timestamp"]),
                 translation=tuple(map(float, pose["translation"])),
                 rotation=tuple(map(float, pose["rotation"])),
-                image=db.dataroot / cam["filename"],
+                image=_image_path(db, cam),
                 annotations=tuple(db.annotations_by_sample.get(sample["token"], ())),
             )
         )
     return frames
+
+
+def _image_path(db: NuScenesTables, cam: Record) -> Path:
+    """The camera file a table row names, refused when it leads out of the dataroot."""
+    try:
+        return inside(db.dataroot, str(cam["filename"]))
+    except PathEscape as e:
+        raise NuScenesError(f"sample_data {cam.get('token', '?')}: filename {e}") from None
 
 
 def _lagrange_d1_d2(t: Sequence[float], p: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarray]:

@@ -2,7 +2,7 @@
 
 nuScenes stores rotations as quaternions ``[w, x, y, z]`` (global from local)
 and translations in metres in the global (map) frame, z up. The ego frame is
-already x forward, y left, z up (SPEC §1), so a global point ``p`` is
+already x forward, y left, z up (docs/method.md §1), so a global point ``p`` is
 ``R(q_ego)^T (p - t_ego)`` in the ego frame; we keep its x, y.
 """
 

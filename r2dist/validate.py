@@ -1,0 +1,295 @@
+"""Every setting of a resolved ``Config`` checked once, at load, before any work.
+
+Types are omegaconf's job (``r2dist.recipes``); this module checks values:
+enumerated fields against the registries that interpret them (so a new KL
+estimator or protocol is allowed the day it is registered), numeric ranges, and
+the rules that tie fields together (stage order, what GRPO needs to learn
+anything). A value that would make a run die late, or train nothing without a
+word, fails here with one line naming the key, its value, where it was set and
+what is allowed.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import math
+import re
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from r2dist.config import Config
+
+STAGES = ("sft", "grpo")  # the order a run trains them in: GRPO starts from SFT's model
+_CUSTOM_RE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
+
+
+class RecipeError(ValueError):
+    """A recipe or override that cannot make a valid ``Config``; the message says why."""
+
+
+@functools.cache
+def choices() -> dict[str, tuple[Any, ...]]:
+    """The allowed values of every enumerated field (for list fields, of each item).
+
+    Taken from the registries that interpret them where one exists; the rest are
+    if/else switches in their modules, listed here.
+    """
+    from r2dist.algo import AGG_MODES, KL_ESTIMATORS, STD_MODES
+    from r2dist.data.prompts import COT_STYLES, PROMPT_STYLES
+    from r2dist.driving.metrics import PROTOCOLS
+    from r2dist.rewards.physics import STEERINGS, TRANSFORMS
+    from r2dist.sync.backends import BACKENDS
+
+    return {
+        "runtime": ("local", "ray"),
+        "stages": STAGES,
+        "data.source": ("synthetic", "disk"),
+        "data.cot_style": COT_STYLES,
+        "data.prompt_style": PROMPT_STYLES,
+        "model.dtype": ("float32", "bfloat16"),  # what the learners run (DeepSpeed's bf16 flag)
+        "model.attn_implementation": ("sdpa", "eager", "flash_attention_2"),
+        "rollout.engine": tuple(dict.fromkeys(engine for engine, _ in BACKENDS.values())),
+        "reward.transform": TRANSFORMS,
+        "reward.steering": STEERINGS,
+        "algorithm.advantage_std": tuple(STD_MODES),
+        "algorithm.kl_estimator": tuple(KL_ESTIMATORS),
+        "algorithm.loss_agg": tuple(AGG_MODES),
+        "sft.schedule": ("cosine", "constant", "linear"),  # train_engine.lr_factor
+        "grpo.schedule": ("cosine", "constant", "linear"),
+        "learner.backend": ("deepspeed", "torch"),  # learner.build_train_engine
+        "learner.zero_stage": (0, 1, 2, 3),
+        "eval.protocols": PROTOCOLS,
+        "logging.wandb_mode": ("offline", "online", "disabled"),
+    }
+
+
+@dataclass(frozen=True)
+class Range:
+    """A numeric rule: ``test(value)`` must hold; ``text`` says what is allowed."""
+
+    test: Callable[[float], bool]
+    text: str
+
+
+def at_least(low: float, why: str = "") -> Range:
+    return Range(
+        lambda v: math.isfinite(v) and v >= low, f">= {low:g}" + (f" ({why})" if why else "")
+    )
+
+
+def above(low: float) -> Range:
+    return Range(lambda v: math.isfinite(v) and v > low, f"> {low:g}")
+
+
+def within(low: float, high: float, open_low: bool = False) -> Range:
+    bracket = "(" if open_low else "["
+    return Range(
+        lambda v: math.isfinite(v) and (v > low if open_low else v >= low) and v <= high,
+        f"in {bracket}{low:g}, {high:g}]",
+    )
+
+
+RANGES: dict[str, Range] = {
+    "seed": at_least(0),
+    "data.synthetic_train": at_least(1),
+    "data.synthetic_eval": at_least(1),
+    "data.image_size": within(28, 4096),  # one 28 px vision patch grid at least
+    "data.decimals": within(0, 6),
+    "model.min_pixels": at_least(28 * 28),
+    "model.max_pixels": at_least(28 * 28),
+    "rollout.num_workers": at_least(1),
+    "rollout.group_size": at_least(2, "GRPO learns from how a prompt's G answers differ"),
+    "rollout.temperature": above(0),
+    "rollout.top_p": within(0, 1, open_low=True),
+    "rollout.max_new_tokens": at_least(1),
+    "rollout.tensor_parallel_size": at_least(1),
+    "rollout.gpu_memory_utilization": within(0, 1, open_low=True),
+    "reward.num_workers": at_least(1),
+    "reward.timeout_s": above(0),
+    "algorithm.kl_clamp": above(0),
+    "algorithm.num_iterations": at_least(1),
+    "algorithm.norm_length": at_least(0),
+    **{
+        f"{stage}.{key}": rule
+        for stage in STAGES
+        for key, rule in {
+            "steps": at_least(1),
+            "micro_batch_size": at_least(1),
+            "lr": above(0),
+            "min_lr_ratio": within(0, 1),
+            "warmup_steps": at_least(0),
+            "weight_decay": at_least(0),
+            "max_grad_norm": at_least(0),  # 0: no clipping
+        }.items()
+    },
+    "sft.batch_size": at_least(1),
+    "grpo.prompts_per_step": at_least(1),
+    "grpo.log_samples_every": at_least(0),
+    "learner.num_ranks": at_least(1),
+    "eval.num_samples": at_least(0),
+    "eval.max_new_tokens": at_least(1),
+    "eval.batch_size": at_least(1),
+    "eval.every_n_steps": at_least(0),
+    "eval.num_plots": at_least(0),
+    "logging.log_every": at_least(1),
+    "checkpoint.every_n_steps": at_least(1),
+    "checkpoint.keep_last": at_least(1, "0 would delete every checkpoint as it is written"),
+    **{
+        f"ray.{key}": at_least(0)
+        for key in (
+            "num_cpus_per_rollout",
+            "num_gpus_per_rollout",
+            "num_cpus_per_reward",
+            "num_cpus_per_learner",
+            "num_gpus_per_learner",
+            "max_restarts",
+        )
+    },
+    "ray.sync_bucket_mb": at_least(1),
+    "ray.sync_timeout_s": above(0),
+    "ray.placement_timeout_s": above(0),
+}
+
+
+def lookup(cfg: Config, key: str) -> Any:
+    value: Any = cfg
+    for part in key.split("."):
+        value = getattr(value, part)
+    return value
+
+
+def shown(value: Any) -> str:
+    return "null" if value is None else repr(value)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """What is wrong with one key: what is allowed (with an optional hint), or the
+    message of the module that checked it."""
+
+    key: str
+    allowed: str = ""
+    hint: str = ""
+    message: str = ""
+
+
+def _choice_problems(cfg: Config) -> Iterator[Problem]:
+    for key, allowed in choices().items():
+        value = lookup(cfg, key)
+        for item in value if isinstance(value, list) else [value]:
+            if item not in allowed:
+                listing = ", ".join(repr(a) for a in allowed)
+                close = difflib.get_close_matches(str(item), [str(a) for a in allowed], n=1)
+                hint = f"did you mean '{close[0]}'?" if close else ""
+                yield Problem(key, f"one of {listing}; got {item!r}", hint)
+
+
+def _range_problems(cfg: Config) -> Iterator[Problem]:
+    for key, rule in RANGES.items():
+        value = lookup(cfg, key)
+        if not rule.test(value):
+            yield Problem(key, f"{rule.text}; got {shown(value)}")
+
+
+def _stage_problems(cfg: Config) -> Iterator[Problem]:
+    stages = cfg.stages
+    if not stages:
+        yield Problem("stages", "a non-empty list of sft, grpo; got []")
+    elif len(set(stages)) != len(stages):
+        yield Problem("stages", f"a list without repeats; got {stages}")
+    elif stages != sorted(stages, key=STAGES.index):
+        yield Problem(
+            "stages", f"in the order sft, grpo (GRPO starts from the SFT model); got {stages}"
+        )
+
+
+def _rule_problems(cfg: Config) -> Iterator[Problem]:
+    """Rules that tie fields together."""
+    if not cfg.output_dir:
+        yield Problem("output_dir", "a directory; got '' (an unset variable?)")
+    if not cfg.resume:
+        yield Problem("resume", "'auto', 'none' or a checkpoint directory; got ''")
+    if not cfg.eval.protocols:
+        yield Problem("eval.protocols", "a non-empty list of L2 protocols; got []")
+    elif len(set(cfg.eval.protocols)) != len(cfg.eval.protocols):
+        yield Problem("eval.protocols", f"a list without repeats; got {cfg.eval.protocols}")
+    if cfg.model.max_pixels < cfg.model.min_pixels:
+        yield Problem(
+            "model.max_pixels",
+            f">= model.min_pixels ({cfg.model.min_pixels}); got {cfg.model.max_pixels}",
+        )
+    if cfg.data.source == "disk":
+        for key in ("data.train_path", "data.eval_path"):
+            if not lookup(cfg, key):
+                yield Problem(key, "a dataset directory when data.source=disk; got ''")
+    if cfg.reward.custom and not _CUSTOM_RE.fullmatch(cfg.reward.custom):
+        yield Problem("reward.custom", f"'module:function' or ''; got {cfg.reward.custom!r}")
+    r = cfg.reward
+    terms_on = r.use_pos or r.use_ste or r.use_vel or r.use_tem or r.use_format
+    if "grpo" in cfg.stages and not r.custom and not terms_on:
+        yield Problem(
+            "reward.use_format",
+            "true while every other reward term is off: with no term on, every answer gets "
+            "the same reward and GRPO trains nothing; got false",
+        )
+    if cfg.learner.num_ranks > 1 and (cfg.runtime != "ray" or cfg.learner.backend != "deepspeed"):
+        yield Problem(
+            "learner.num_ranks",
+            "1 unless runtime=ray and learner.backend=deepspeed (ZeRO over several ranks); "
+            f"got {cfg.learner.num_ranks}",
+        )
+
+
+def _library_problems(cfg: Config) -> Iterator[Problem]:
+    """The checks the algorithm and reward modules make of their own sections."""
+    from r2dist.algo import check_algorithm_config
+    from r2dist.rewards import check_reward_config
+
+    checks: list[tuple[str, Callable[[], Any]]] = [
+        ("algorithm", lambda: check_algorithm_config(cfg.algorithm)),
+        ("reward", lambda: check_reward_config(cfg.reward)),
+    ]
+    for section, check in checks:
+        try:
+            check()
+        except ValueError as exc:
+            message = str(exc)
+            named = [k for k in re.findall(r"\w+\.\w+", message) if _is_key(cfg, k)]
+            yield Problem(named[0] if named else section, message=message)
+
+
+def _is_key(cfg: Config, key: str) -> bool:
+    try:
+        lookup(cfg, key)
+    except AttributeError:
+        return False
+    return True
+
+
+def problems(cfg: Config) -> Iterator[Problem]:
+    """Every problem of ``cfg``, choices first (a wrong name explains later failures)."""
+    yield from _choice_problems(cfg)
+    yield from _range_problems(cfg)
+    yield from _stage_problems(cfg)
+    yield from _rule_problems(cfg)
+    yield from _library_problems(cfg)
+
+
+def validate(cfg: Config, origin: Mapping[str, str] | None = None) -> Config:
+    """Return ``cfg`` if every value is allowed, else raise RecipeError for the first problem.
+
+    ``origin`` maps a dotted key to where it was set (a recipe file, an override).
+    """
+    for problem in problems(cfg):
+        raise RecipeError(describe(problem, (origin or {}).get(problem.key, "the defaults")))
+    return cfg
+
+
+def describe(problem: Problem, source: str) -> str:
+    """One line: the key, where it was set, what is allowed and the value it has."""
+    if problem.message:
+        return f"key '{problem.key}' in {source}: {problem.message}"
+    hint = f"; {problem.hint}" if problem.hint else ""
+    return f"key '{problem.key}' in {source} must be {problem.allowed}{hint}"
