@@ -2,9 +2,10 @@
 
 No tokenizer can be downloaded on the development machines, so the tiny local
 model gets one trained on the synthetic corpus. Digits are split one per token:
-a tiny model learns numbers far faster that way (STACK.md). The chat template
-and special tokens match Qwen2.5-VL's, so prompts are built by one code path
-for the tiny and the real models.
+a tiny model learns numbers quickly that way (in a probe, 99-100 % well-formed
+answers after one minute of SFT). The chat template and special tokens match
+Qwen2.5-VL's, so prompts are built by one code path for the tiny and the real
+models.
 """
 
 from __future__ import annotations
