@@ -130,7 +130,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=1e-5, help="constant learning rate")
     p.add_argument("--order", choices=("interleaved", "sequential"), default="interleaved")
     p.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                   help="an extra r2dist config override, e.g. learner.backend=torch")  # fmt: skip
+                   help="an extra r2dist config override, e.g. learner.backend=deepspeed")  # fmt: skip
     p.add_argument("--work-dir", type=Path, default=Path("outputs/bench_grpo"))
     args = p.parse_args(argv)
     for name in ("steps", "prompts", "tokens", "micro_batch", "threads"):
