@@ -22,6 +22,23 @@ from r2dist.models.loading import build_tiny
 TESTS = Path(__file__).resolve().parent
 
 
+def start_local_ray(num_cpus: int, num_gpus: int = 0) -> None:
+    """A private Ray cluster whose workers can import the tests' helper modules
+    (``ray_rewards`` and the like). Logical GPUs let colocated layouts place."""
+    import os
+
+    import ray
+
+    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)
+    ray.init(
+        address="local",
+        num_cpus=num_cpus,
+        num_gpus=num_gpus,
+        include_dashboard=False,
+        runtime_env={"env_vars": {"PYTHONPATH": path}},
+    )
+
+
 def write_dataset(out: Path, n: int, seed: int = 0) -> Path:
     """``n`` straight-ish drives at random speeds with random 56x56 images."""
     rng = np.random.default_rng(seed)

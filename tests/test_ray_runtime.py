@@ -7,13 +7,12 @@ file order and torn down by the last one (a killed learner rank).
 from __future__ import annotations
 
 import dataclasses
-import os
 from types import SimpleNamespace
 
 import pytest
 import ray
 import torch
-from ray_fixtures import TESTS, build_world, tiny_config
+from ray_fixtures import build_world, start_local_ray, tiny_config
 
 from r2dist.data.io import load_dataset
 from r2dist.rewards.registry import PhysicsReward
@@ -29,13 +28,7 @@ IDS = ["s0", "s1", "s2", "s3", "s4"]
 
 @pytest.fixture(scope="module")
 def cluster():
-    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)
-    ray.init(
-        address="local",
-        num_cpus=8,
-        include_dashboard=False,
-        runtime_env={"env_vars": {"PYTHONPATH": path}},
-    )
+    start_local_ray(num_cpus=8)
     yield
     ray.shutdown()
 

@@ -10,7 +10,6 @@ IPC), 2 GRPO steps.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ import pytest
 import ray
 import torch
 import yaml
-from ray_fixtures import TESTS, build_world, tiny_config
+from ray_fixtures import build_world, start_local_ray, tiny_config
 
 from r2dist.recipes import load_config
 from r2dist.runtime.ray_runtime import RayRuntime
@@ -55,14 +54,7 @@ def test_the_command_line_wins_over_the_rehearsal_layer():
 
 @pytest.fixture(scope="module")
 def cluster():
-    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH", "")) if p)
-    ray.init(
-        address="local",
-        num_cpus=8,
-        num_gpus=2,  # logical: the colocated layout asks for GPU fractions
-        include_dashboard=False,
-        runtime_env={"env_vars": {"PYTHONPATH": path}},
-    )
+    start_local_ray(num_cpus=8, num_gpus=2)  # GPUs: the colocated layout asks for fractions
     yield
     ray.shutdown()
 

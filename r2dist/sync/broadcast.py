@@ -58,17 +58,30 @@ def free_endpoint(host: str | None = None) -> tuple[str, int]:
     return host, s.getsockname()[1]
 
 
+def _take_reserved(port: int) -> socket.socket | None:
+    """The socket ``free_endpoint`` holds for ``port`` in this process, no longer held."""
+    for held in _RESERVED:
+        if held.getsockname()[1] == port:
+            _RESERVED.remove(held)
+            return held
+    return None
+
+
+def release_endpoint(port: int) -> None:
+    """Drop the reservation of ``port``: for a store that a library binds itself."""
+    held = _take_reserved(port)
+    if held is not None:
+        held.close()
+
+
 def tcp_store(host: str, port: int, size: int, serve: bool, timeout_s: float) -> dist.TCPStore:
     """A TCPStore; the serving side listens on ``host`` alone (not every interface),
     on the port ``free_endpoint`` reserved in this process when it handed it out."""
     timeout = datetime.timedelta(seconds=timeout_s)
     if not serve:
         return dist.TCPStore(host, port, size, False, timeout=timeout)
-    held = [s for s in _RESERVED if s.getsockname()[1] == port]
-    if held:
-        listener = held[0]
-        _RESERVED.remove(listener)
-    else:
+    listener = _take_reserved(port)
+    if listener is None:
         listener = socket.socket()
         listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         listener.bind((host, port))

@@ -52,9 +52,9 @@ def make_sender(spec: SenderSpec, model: torch.nn.Module, client: RolloutClient)
         return BroadcastSender.trainer_init(spec, client, source)
     if spec.backend == "shm":
         return SharedMemorySender.trainer_init(spec, client, source)
-    from r2dist.sync.vllm_senders import vllm_sender  # GPU nodes only
+    from r2dist.sync.vllm_senders import VLLMSender  # GPU nodes only
 
-    return vllm_sender(spec, client, source)
+    return VLLMSender(spec, client, source)
 
 
 def _barrier(world_size: int) -> None:

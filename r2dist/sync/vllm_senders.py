@@ -25,7 +25,7 @@ from vllm.distributed.weight_transfer import (
 from vllm.distributed.weight_transfer.ipc_engine import IPCTrainerInitInfo
 from vllm.distributed.weight_transfer.nccl_engine import NCCLTrainerInitInfo
 
-from r2dist.sync.broadcast import free_endpoint
+from r2dist.sync.broadcast import free_endpoint, release_endpoint
 from r2dist.sync.client import RolloutClient
 from r2dist.sync.senders import SenderSpec
 from r2dist.sync.source import ModelWeights
@@ -51,7 +51,10 @@ def trainer_init_info(spec: SenderSpec):
     bucket_bytes = int(spec.bucket_mb * 2**20)
     if spec.backend == "ipc":
         return IPCTrainerInitInfo(rank=spec.rank, packed=True, packed_buffer_size_bytes=bucket_bytes)
-    host, port = free_endpoint() if spec.rank == 0 else ("", 0)
+    host, port = ("", 0)
+    if spec.rank == 0:
+        host, port = free_endpoint()
+        release_endpoint(port)  # vLLM's own rendezvous store binds it
     return NCCLTrainerInitInfo(
         master_address=host,
         master_port=port,
@@ -77,6 +80,3 @@ class VLLMSender:
     def shutdown(self) -> None:
         self.engine.shutdown()
 
-
-def vllm_sender(spec: SenderSpec, client: RolloutClient, source: ModelWeights) -> VLLMSender:
-    return VLLMSender(spec, client, source)

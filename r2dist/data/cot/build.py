@@ -36,6 +36,7 @@ from r2dist.data.io import (
 )
 from r2dist.data.prompts import format_response, parse_response
 from r2dist.data.schema import Sample
+from r2dist.durable import fsync_file
 
 REJECTED_FILE = "rejected.jsonl"
 FAILED_FILE = "failed.jsonl"
@@ -140,7 +141,7 @@ class _Sink:
     def keep(self, sample: Sample, image: bytes, ext: str) -> None:
         with self.lock:
             written = self.writer.add(sample, image, ext)
-            _fsync_path(self.out_dir / written.image)
+            fsync_file(self.out_dir / written.image)
             os.fsync(self._sync_fd)  # fsync syncs the file, whichever descriptor names it
 
     def reject(self, row: dict[str, Any]) -> None:
@@ -154,14 +155,6 @@ class _Sink:
             fh.write(json.dumps(row, ensure_ascii=False) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
-
-
-def _fsync_path(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _process(
