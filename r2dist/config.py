@@ -117,6 +117,12 @@ class AlgorithmConfig:
     loss_agg: str = "seq-mean-token-mean"  # | token-mean | seq-mean-token-sum-norm
     num_iterations: int = 1
     norm_length: int = 0  # for seq-mean-token-sum-norm; 0 = rollout.max_new_tokens
+    # Asynchronous actor-learner (docs/ray.md): rollouts for up to this many steps
+    # ahead are sampled while the learner trains; 0 = the synchronous step.
+    max_staleness: int = 0
+    # Cap of the behaviour importance weight pi_prox / pi_behaviour of a stale token
+    # (docs/method.md §3.4); 0 = no cap.
+    behaviour_weight_cap: float = 0.0
 
 
 @dataclass

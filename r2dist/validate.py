@@ -111,6 +111,8 @@ RANGES: dict[str, Range] = {
     "algorithm.kl_clamp": above(0),
     "algorithm.num_iterations": at_least(1),
     "algorithm.norm_length": at_least(0),
+    "algorithm.max_staleness": at_least(0),
+    "algorithm.behaviour_weight_cap": at_least(0),  # 0: no cap
     **{
         f"{stage}.{key}": rule
         for stage in STAGES
@@ -242,6 +244,18 @@ def _rule_problems(cfg: Config) -> Iterator[Problem]:
         )
 
 
+def _async_problems(cfg: Config) -> Iterator[Problem]:
+    """Overlap needs rollout and learner on different devices: colocated, they take turns."""
+    k = cfg.algorithm.max_staleness
+    if k > 0 and cfg.runtime == "ray" and cfg.ray.colocate:
+        yield Problem(
+            "algorithm.max_staleness",
+            "0 while ray.colocate=true: colocated rollout and learner share each GPU and take "
+            "turns, so nothing can overlap; run the split layout (recipe=grpo_7b_async, or "
+            f"grpo_7b_split with algorithm.max_staleness={k}); got {k}",
+        )
+
+
 def _library_problems(cfg: Config) -> Iterator[Problem]:
     """The checks the algorithm and reward modules make of their own sections."""
     from r2dist.algo import check_algorithm_config
@@ -274,6 +288,7 @@ def problems(cfg: Config) -> Iterator[Problem]:
     yield from _range_problems(cfg)
     yield from _stage_problems(cfg)
     yield from _rule_problems(cfg)
+    yield from _async_problems(cfg)
     yield from _library_problems(cfg)
 
 

@@ -3,6 +3,7 @@ stop tokens and ignores a checkpoint's repetition penalty, as vLLM does."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -14,6 +15,7 @@ from ray_fixtures import build_world, tiny_config
 from r2dist.models.loading import load_processor
 from r2dist.rollout.base import SamplingParams
 from r2dist.rollout.vllm_inputs import stop_token_ids
+from r2dist.workers.learner import GRPOBatch, Learner
 from r2dist.workers.rollout_worker import RolloutWorker
 
 IDS = ["s0", "s1"]
@@ -78,3 +80,24 @@ def test_hf_engine_ignores_a_checkpoints_repetition_penalty(world, tmp_path):
     penalised = with_generation_config(model, tmp_path / "m", repetition_penalty=1.05)
     plain = tokens(sharpened(RolloutWorker(cfg, model, splits)), params)
     assert tokens(sharpened(RolloutWorker(cfg, penalised, splits)), params) == plain
+
+
+def test_behaviour_logprobs_are_the_learners_at_the_sampling_temperature(world):
+    """What an asynchronous learner divides by: each sampled token's log p under
+    softmax(logits / T), as the learner computes it teacher-forced, and the version.
+    (The sharpened model puts no mass on the suppressed vision tokens, the one
+    difference: the sampler renormalises without them, the learner does not.)"""
+    cfg, splits, model = world
+    cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, temperature=0.7))
+    worker = sharpened(RolloutWorker(cfg, model, splits))
+    worker.engine.weight_version = 4
+    params = SamplingParams(temperature=0.7, max_new_tokens=8, seed=5)
+    groups = worker.generate("train", IDS, 2, params)
+    flat = [g for group in groups for g in group]
+    assert all(g.version == 4 and len(g.logprobs) == len(g.token_ids) for g in flat)
+    learner = Learner(cfg, "grpo", model, splits)
+    learner.engine.model.load_state_dict(worker.engine.model.state_dict())
+    row_ids = [i for i in IDS for _ in range(2)]
+    teacher = learner.logprobs(GRPOBatch("train", row_ids, [g.token_ids for g in flat]))
+    for g, expected in zip(flat, teacher, strict=True):
+        torch.testing.assert_close(torch.tensor(g.logprobs), expected, atol=1e-4, rtol=1e-4)

@@ -201,3 +201,28 @@ def test_killed_and_resumed_run_matches_uninterrupted(tmp_path, cache, four_step
     expected = json.loads((four_step_run / "summary.json").read_text())
     assert resumed == expected
     _same_weights(out, four_step_run)
+
+
+@pytest.fixture(scope="module")
+def four_step_async_run(tmp_path_factory, cache) -> Path:
+    """Uninterrupted, 4 GRPO steps with rollouts one step ahead (max_staleness 1)."""
+    out = tmp_path_factory.mktemp("uninterrupted_async")
+    run_smoke(out, cache, "grpo.steps=4", "algorithm.max_staleness=1")
+    return out
+
+
+def test_killed_async_run_resumes_with_its_batch_in_flight(tmp_path, cache, four_step_async_run):
+    """Killed after the step-6 checkpoint (4 SFT + 2 GRPO steps), which holds the batch of
+    GRPO step 2 that version 1 sampled; resumed: the same evaluations and weights."""
+    out = tmp_path / "run"
+    checkpoint = out / "checkpoints" / "step_6"
+    extra = ("grpo.steps=4", "algorithm.max_staleness=1")
+    run_until(out, cache, lambda: (checkpoint / "COMPLETE").exists(), *extra)
+    inflight = json.loads((checkpoint / "inflight.json").read_text())
+    assert [(b["step"], b["version"]) for b in inflight] == [(2, 1)]
+    run_smoke(out, cache, *extra, "resume=auto")
+    resumed = json.loads((out / "summary.json").read_text())
+    assert resumed == json.loads((four_step_async_run / "summary.json").read_text())
+    _same_weights(out, four_step_async_run)
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["async/staleness_max"] for r in rows if "async/staleness_max" in r] == [0, 1, 1, 1]

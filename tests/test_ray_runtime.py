@@ -115,7 +115,7 @@ def test_sync_gives_every_rollout_worker_the_learner_weights_exactly(world, two_
     groups = rollout.generate("train", IDS, 2, SamplingParams(max_new_tokens=4, seed=3))
     assert len(groups) == len(IDS) and all(len(g) == 2 for g in groups)
     with pytest.raises(StaleWeightsError, match="expects version 0"):
-        ray.get(rollout.actors[0].generate.remote("train", IDS[:1], 1, SamplingParams(), 0))
+        ray.get(rollout.actors[0].sample.remote("train", IDS[:1], 1, SamplingParams(), 0))
 
 
 def test_a_killed_rollout_worker_is_restarted_and_resynced(two_ranks):

@@ -25,7 +25,7 @@ from r2dist.runtime.ray_runtime import RayRuntime
 from r2dist.sync.backends import transfer_backend
 from r2dist.sync.shared_memory import SHM_DIR
 
-GPU_RECIPES = ["grpo_7b", "grpo_7b_split", "grpo_3b", "sft_7b"]
+GPU_RECIPES = ["grpo_7b", "grpo_7b_split", "grpo_7b_async", "grpo_3b", "sft_7b"]
 
 
 @pytest.mark.parametrize("name", GPU_RECIPES)

@@ -289,8 +289,9 @@ def test_completions_become_generations_in_sample_order(processor: VisionTextPro
         ),
         SimpleNamespace(index=0, token_ids=[12, eos], finish_reason="stop", logprobs=None),
     ]
-    first, second = to_generations(stand_ins, processor)
+    first, second = to_generations(stand_ins, processor, version=3)
     assert (first.token_ids, first.finished, first.logprobs) == ([12, eos], True, None)
+    assert first.version == second.version == 3
     assert (second.token_ids, second.finished, second.logprobs) == ([10, 11], False, [-0.5, -1.5])
     assert first.text == processor.decode([12, eos])
 

@@ -336,18 +336,19 @@ class Phases:
 def capture_sampler(model, torch) -> list:
     """Make ``model.generate`` also keep its raw logits (as the HF engine calls it).
 
-    The HF engine takes ``generate``'s token tensor; this instance attribute asks for a
-    dict with the logits of every step and hands the engine its tokens. Each call appends
-    ``[B, T_new, V]`` float32 logits (on the CPU) to the returned list.
+    The HF engine asks ``generate`` for its output dict (its processed scores give the
+    behaviour log-probs); this instance attribute adds the raw logits of every step, the
+    ones the learner's log-probs are compared with. Each call appends ``[B, T_new, V]``
+    float32 logits (on the CPU) to the returned list.
     """
     original = model.generate
     captured: list = []
 
     def generate(*args, **kwargs):
-        kwargs.update(output_logits=True, return_dict_in_generate=True)
+        kwargs.update(output_logits=True)
         out = original(*args, **kwargs)
         captured.append(torch.stack(out.logits, dim=1).float().cpu())
-        return out.sequences
+        return out
 
     model.generate = generate
     return captured

@@ -23,6 +23,12 @@ def check_algorithm_config(cfg: AlgorithmConfig) -> None:
         raise ValueError(f"algorithm.clip_eps_high must be >= 0, got {cfg.clip_eps_high}")
     if cfg.kl_coef < 0.0:
         raise ValueError(f"algorithm.kl_coef must be >= 0, got {cfg.kl_coef}")
+    if cfg.max_staleness < 0:
+        raise ValueError(f"algorithm.max_staleness must be >= 0, got {cfg.max_staleness}")
+    if cfg.behaviour_weight_cap < 0.0:
+        raise ValueError(
+            f"algorithm.behaviour_weight_cap must be >= 0 (0 = no cap), got {cfg.behaviour_weight_cap}"
+        )
 
 
 def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
@@ -39,6 +45,7 @@ def grpo_loss(
     norm_length: int = 0,
     global_num_seqs: int | None = None,
     global_num_tokens: int | None = None,
+    behaviour_logp: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """Loss (scalar) and detached token-mean stats for one (micro-)batch.
 
@@ -47,6 +54,12 @@ def grpo_loss(
     constants. The KL term is added when cfg.kl_coef > 0; with a reference
     given it is logged (``kl``) even at kl_coef = 0. cfg.kl_clamp <= 0 means
     no value clamp. ``norm_length`` is only read by seq-mean-token-sum-norm.
+
+    ``behaviour_logp`` [N, L] (stale rollouts, max_staleness > 0): the decoupled
+    objective. ``old_logp`` is then the proximal policy (the learner's weights
+    before this update), which the clip is centred on, and each token's clipped
+    term is weighted by pi_prox / pi_behaviour, capped at cfg.behaviour_weight_cap
+    (docs/method.md §3.4).
     """
     if logp.dim() != 2 or not logp.shape == old_logp.shape == mask.shape:
         raise ValueError(
@@ -64,11 +77,15 @@ def grpo_loss(
     adv = advantages.detach().to(logp.dtype).unsqueeze(-1)
     low, high = 1.0 - cfg.clip_eps_low, 1.0 + cfg.clip_eps_high
     pg = -torch.minimum(ratio * adv, ratio.clamp(low, high) * adv)
+    stats: dict[str, Tensor] = {}
+    if behaviour_logp is not None:
+        weight = behaviour_weight(old_logp, behaviour_logp, valid, cfg.behaviour_weight_cap)
+        pg = weight * pg
+        stats["behaviour_weight"] = _masked_mean(weight, valid)
     # The clip is active where min() picked the clipped term, i.e. no gradient.
     clipped = ((ratio > high) & (adv > 0)) | ((ratio < low) & (adv < 0))
 
     per_token = pg
-    stats: dict[str, Tensor] = {}
     if ref_logp is not None:
         clamp = cfg.kl_clamp if cfg.kl_clamp > 0 else None
         kl = kl_penalty(
@@ -88,3 +105,10 @@ def grpo_loss(
     stats["clipfrac"] = _masked_mean(clipped.to(logp.dtype), valid)
     stats["ratio_mean"] = _masked_mean(ratio, valid)
     return loss, stats
+
+
+def behaviour_weight(old_logp: Tensor, behaviour_logp: Tensor, valid: Tensor, cap: float) -> Tensor:
+    """[N, L] pi_prox / pi_behaviour per token (1 at padding), detached; capped when cap > 0."""
+    log_w = torch.where(valid, old_logp.detach() - behaviour_logp.detach(), 0.0)
+    weight = log_w.clamp(-MAX_LOG_RATIO, MAX_LOG_RATIO).exp()
+    return weight.clamp(max=cap) if cap > 0 else weight

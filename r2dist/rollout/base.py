@@ -22,11 +22,20 @@ class SamplingParams:
 
 @dataclass
 class Generation:
-    """One response: its tokens (closing end token included when emitted) and text."""
+    """One response: its tokens (closing end token included when emitted) and text.
+
+    ``logprobs`` are the behaviour policy's: log p of each sampled token under the
+    distribution the sampler drew it from (softmax(logits / T), vision tokens
+    suppressed). ``version`` is the engine's weight version when the generation
+    started: an asynchronous learner reads both to correct for staleness
+    (docs/method.md §3.4).
+    """
 
     token_ids: list[int]
     text: str
     finished: bool  # False when cut by max_new_tokens
+    logprobs: list[float] | None = None
+    version: int = 0
 
 
 class RolloutEngine(Protocol):

@@ -78,17 +78,24 @@ class HFRolloutEngine:
             pad_token_id=proc.pad_token_id,
             suppress_tokens=proc.banned_token_ids,
             repetition_penalty=1.0,
+            output_scores=True,
+            return_dict_in_generate=True,
             **_sampling(params),
         )
-        new_tokens = out[:, inputs.input_ids.shape[1] :].tolist()
-        return [self._to_generation(ids) for ids in new_tokens]
+        new_tokens = out.sequences[:, inputs.input_ids.shape[1] :]
+        logprobs = _sampled_logprobs(out.scores, new_tokens)
+        return [
+            self._to_generation(ids, lps)
+            for ids, lps in zip(new_tokens.tolist(), logprobs.tolist(), strict=True)
+        ]
 
-    def _to_generation(self, ids: list[int]) -> Generation:
+    def _to_generation(self, ids: list[int], logprobs: list[float]) -> Generation:
         """Cut after the first stop token (what follows it is padding)."""
         end = next((i for i, tok in enumerate(ids) if tok in self.stop_ids), None)
         if end is not None:
-            ids = ids[: end + 1]
-        return Generation(ids, self.processor.decode(ids), end is not None)
+            ids, logprobs = ids[: end + 1], logprobs[: end + 1]
+        text = self.processor.decode(ids)
+        return Generation(ids, text, end is not None, logprobs, self.weight_version)
 
     # ----------------------------------------------------------------- weight sync
 
@@ -130,6 +137,13 @@ class HFRolloutEngine:
         with torch.no_grad():
             self.model.load_state_dict(named, strict=False)
         self._loaded |= set(named)
+
+
+def _sampled_logprobs(scores: Sequence[torch.Tensor], tokens: torch.Tensor) -> torch.Tensor:
+    """[rows, steps] log p of each sampled token under the scores it was drawn from
+    (HF's processed scores: temperature, top_p and the suppressed tokens applied)."""
+    steps = torch.stack([s.float().log_softmax(-1) for s in scores], dim=1)
+    return steps.gather(-1, tokens[:, : steps.shape[1], None]).squeeze(-1).cpu()
 
 
 def _sampling(params: SamplingParams) -> dict[str, Any]:

@@ -23,9 +23,8 @@ import torch
 
 from r2dist.config import Config
 from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
-from r2dist.rollout.base import SamplingParams
+from r2dist.rollout.base import Generation, SamplingParams
 from r2dist.rollout.vllm_inputs import (
-    SampledGeneration,
     prompt_seed,
     response_logprobs,
     sampling_kwargs,
@@ -106,6 +105,9 @@ def llm_kwargs(cfg: Config, model_path: str | Path, enforce_eager: bool = False)
         limit_mm_per_prompt={"image": 1, "video": 0},
         weight_transfer_config={"backend": "ipc" if cfg.ray.colocate else "nccl"},
         enforce_eager=enforce_eager,
+        # Behaviour log-probs of the distribution sampled from (after temperature), as the
+        # HF engine's: what an asynchronous learner's importance weight divides by.
+        logprobs_mode="processed_logprobs",
     )
 
 
@@ -133,7 +135,7 @@ class VLLMRolloutEngine:
 
     def generate(
         self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
-    ) -> list[list[SampledGeneration]]:
+    ) -> list[list[Generation]]:
         """``n`` samples per prompt, prompt-major, with the sampler's token log-probs."""
         self.wake_up()
         requests = [vllm_prompt(p, self.processor) for p in prompts]
@@ -145,7 +147,7 @@ class VLLMRolloutEngine:
         ]
         outputs = self.llm.generate(requests, sampling, use_tqdm=False)
         _check_prompt_lengths(outputs, prompts)
-        result = [to_generations(o.outputs, self.processor) for o in outputs]
+        result = [to_generations(o.outputs, self.processor, self.weight_version) for o in outputs]
         if self.sleep_when_idle:
             self.sleep()
         return result

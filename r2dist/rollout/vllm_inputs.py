@@ -11,7 +11,6 @@ size and produces the same patches (no second, slightly different resampling).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,16 +22,6 @@ from r2dist.rollout.base import Generation, SamplingParams
 
 # vLLM's logit bias for tokens a policy must never emit (HF uses suppress_tokens).
 BANNED_LOGIT_BIAS = -100.0
-
-
-@dataclass
-class SampledGeneration(Generation):
-    """A Generation with the sampler's log-probability of each of its tokens.
-
-    Diagnostics only: the learner recomputes logp_old itself (docs/method.md §3).
-    """
-
-    logprobs: list[float] | None = None
 
 
 def collapse_image_pads(ids: Sequence[int], image_token_id: int) -> list[int]:
@@ -136,22 +125,25 @@ def token_logprobs_of(positions: Sequence[Any] | None, ids: Sequence[int]) -> li
 
 
 def to_generations(
-    completions: Sequence[Any], processor: VisionTextProcessor
-) -> list[SampledGeneration]:
-    """vLLM ``CompletionOutput``s of one request, in sample order, as r2dist generations.
+    completions: Sequence[Any], processor: VisionTextProcessor, version: int
+) -> list[Generation]:
+    """vLLM ``CompletionOutput``s of one request, in sample order, as r2dist generations
+    sampled by weight ``version``.
 
     Texts are decoded by r2dist's processor so both engines return the same text
-    for the same tokens; "stop" means the end token was emitted.
+    for the same tokens; "stop" means the end token was emitted. The log-probs are
+    the sampler's processed ones (``llm_kwargs`` sets ``logprobs_mode``).
     """
     out = []
     for c in sorted(completions, key=lambda c: c.index):
         ids = list(c.token_ids)
         out.append(
-            SampledGeneration(
+            Generation(
                 ids,
                 processor.decode(ids),
                 c.finish_reason == "stop",
                 token_logprobs_of(c.logprobs, ids),
+                version,
             )
         )
     return out

@@ -12,14 +12,18 @@ import os
 import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
 from r2dist.config import Config
-from r2dist.rollout.base import Generation, SamplingParams
+from r2dist.rollout.base import SamplingParams
 from r2dist.sync.broadcast import free_endpoint, tcp_store
 from r2dist.sync.client import RolloutClient
 from r2dist.sync.senders import SenderSpec, WeightSender, make_sender
+
+if TYPE_CHECKING:
+    from r2dist.workers.rollout_worker import Rollouts
 
 
 class StaleWeightsError(RuntimeError):
@@ -53,15 +57,15 @@ class RolloutActor:
         """The weight version held (0 = as loaded from the model path)."""
         return self.worker.weight_version
 
-    def generate(
+    def sample(
         self, split: str, ids: Sequence[str], n: int, params: SamplingParams, version: int
-    ) -> list[list[Generation]]:
+    ) -> Rollouts:
         if self.partial or self.worker.weight_version != version:
             state = "partial" if self.partial else f"version {self.worker.weight_version}"
             raise StaleWeightsError(
                 f"rollout worker holds {state} weights; the controller expects version {version}"
             )
-        return self.worker.generate(split, ids, n, params)
+        return self.worker.sample(split, ids, n, params)
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
         """A sync through the object store (weights from the driver, e.g. a checkpoint)."""

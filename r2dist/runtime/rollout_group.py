@@ -1,7 +1,8 @@
 """R rollout workers behind one proxy with the RolloutWorker's methods.
 
 ``generate`` splits the prompts across the workers in order and concatenates
-their answers. Given the learner group's ``WeightsHandle``, ``load_weights``
+their answers; ``submit`` starts the same and returns at once (the asynchronous
+schedule's rollouts, ``r2dist.train.rollout_queue``). Given the learner group's ``WeightsHandle``, ``load_weights``
 has the learner ranks build their weight senders for the workers (once per
 learner group and member set: ``r2dist.sync``, whose backend the layout picks)
 and send; learner rank 0 drives the workers directly, and the tensors never
@@ -31,6 +32,7 @@ from r2dist.runtime.calls import RESTART_WAIT_S, gather, gather_each, wait_alive
 from r2dist.runtime.learner_group import WeightsHandle
 from r2dist.runtime.placement import rollout_gpus
 from r2dist.workers.distributed import shard
+from r2dist.workers.rollout_worker import Rollouts
 
 SEED_STRIDE = 1_000_003  # worker i samples with seed + i * SEED_STRIDE; worker 0 as local mode
 DRAIN_S = 10.0  # after a failed transfer, how long a member may take to answer a ping
@@ -42,6 +44,51 @@ class RolloutGroupError(RuntimeError):
 
 def _recoverable(exc: Exception) -> bool:
     return isinstance(exc, RayActorError | StaleWeightsError)
+
+
+class PendingRollouts:
+    """One step's generation in flight on the rollout workers.
+
+    A worker that fails (killed, or left with stale weights) is revived and re-synced
+    by the group, and its share generated again, at the group's current version.
+    """
+
+    def __init__(
+        self, group: RolloutGroup, split: str, chunks: dict[int, list[str]], n: int, params: SamplingParams
+    ):
+        self.group, self.split, self.chunks, self.n, self.params = group, split, chunks, n, params
+        self.results: dict[int, Rollouts] = {}
+        self.todo: list[int] = []
+        self.refs: list[ray.ObjectRef] = []
+
+    def start(self, workers: list[int]) -> None:
+        g = self.group
+        self.todo = workers
+        self.refs = [
+            g.actors[i].sample.remote(
+                self.split,
+                self.chunks[i],
+                self.n,
+                dataclasses.replace(self.params, seed=self.params.seed + i * SEED_STRIDE),
+                g.version,
+            )
+            for i in workers
+        ]
+
+    def result(self) -> Rollouts:
+        for _ in range(self.group.cfg.ray.max_restarts + 1):
+            done, failed = gather_each(self.refs)
+            self.results.update({self.todo[pos]: out for pos, out in done.items()})
+            if not failed:
+                parts = [self.results[i] for i in sorted(self.chunks)]
+                groups = [group for part in parts for group in part.groups]
+                # Workers generate side by side: the step waited for the slowest.
+                return Rollouts(groups, max(part.generate_s for part in parts))
+            self.group._recover({self.todo[pos]: exc for pos, exc in failed.items()})
+            self.start([i for i in self.chunks if i not in self.results])
+        raise RolloutGroupError(
+            f"rollout workers {sorted(set(self.chunks) - set(self.results))} kept failing"
+        )
 
 
 class RolloutGroup:
@@ -78,31 +125,17 @@ class RolloutGroup:
     def generate(
         self, split: str, ids: Sequence[str], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
+        return self.submit(split, ids, n, params).result().groups
+
+    def submit(self, split: str, ids: Sequence[str], n: int, params: SamplingParams) -> PendingRollouts:
+        """Start generating now, with the weights of every sync submitted before this call
+        (an actor runs its calls in order); ``result()`` waits."""
         ids = list(ids)
         r = len(self.actors)
         chunks = {i: ids[shard(len(ids), i, r)] for i in range(r)}
-        chunks = {i: c for i, c in chunks.items() if c}
-        results: dict[int, list[list[Generation]]] = {}
-        for _ in range(self.cfg.ray.max_restarts + 1):
-            todo = [i for i in chunks if i not in results]
-            refs = [
-                self.actors[i].generate.remote(
-                    split,
-                    chunks[i],
-                    n,
-                    dataclasses.replace(params, seed=params.seed + i * SEED_STRIDE),
-                    self.version,
-                )
-                for i in todo
-            ]
-            done, failed = gather_each(refs)
-            results.update({todo[pos]: out for pos, out in done.items()})
-            if not failed:
-                return [group for i in sorted(chunks) for group in results[i]]
-            self._recover({todo[pos]: exc for pos, exc in failed.items()})
-        raise RolloutGroupError(
-            f"rollout workers {sorted(set(chunks) - set(results))} kept failing"
-        )
+        pending = PendingRollouts(self, split, {i: c for i, c in chunks.items() if c}, n, params)
+        pending.start(list(pending.chunks))
+        return pending
 
     def _recover(self, failures: dict[int, Exception]) -> None:
         """Wait for restarted workers and bring them to the current weights."""

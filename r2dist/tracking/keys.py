@@ -34,8 +34,18 @@ RESPONSE_LENGTH_MEAN = "response_length/mean"
 RESPONSE_LENGTH_MAX = "response_length/max"
 RESPONSE_LENGTH_CLIP_RATIO = "response_length/clip_ratio"  # responses cut at max_new_tokens
 
-# Wall time of each phase of one GRPO step (the controller's named calls).
-TIMING_PHASES = ("rollout", "reward", "ref", "update", "sync", "step")
+# Wall time of each phase of one GRPO step (the controller's named calls). rollout is
+# the workers' generation time; rollout_wait the learner's wait for the batch;
+# learner_wait the rollout workers' idle time in the step.
+TIMING_PHASES = ("rollout", "rollout_wait", "learner_wait", "reward", "ref", "update", "sync", "step")
+
+# Asynchronous actor-learner (algorithm.max_staleness; docs/ray.md).
+ASYNC_STALENESS_MEAN = "async/staleness_mean"  # learner version - sampling version
+ASYNC_STALENESS_MAX = "async/staleness_max"
+ASYNC_DROPPED_BATCHES = "async/dropped_batches"  # too stale to train on, so far
+ASYNC_ROLLOUT_IDLE = "async/rollout_idle_ratio"  # learner_wait / step
+ASYNC_LEARNER_IDLE = "async/learner_idle_ratio"  # 1 - (ref + update) / step
+ACTOR_BEHAVIOUR_WEIGHT = "actor/behaviour_weight"  # mean pi_prox / pi_behaviour (stale batches)
 
 PERF_TOKENS_PER_S = "perf/tokens_per_s"
 

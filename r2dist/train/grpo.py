@@ -8,34 +8,40 @@ import numpy as np
 import torch
 
 from r2dist.algo import group_advantages, group_stats
-from r2dist.rollout.base import SamplingParams
 from r2dist.tracking import keys
 from r2dist.tracking.progress import stage_progress
 from r2dist.train.checkpoint import TrainerState
 from r2dist.train.context import RunContext
-from r2dist.train.data_order import step_ids, step_seed
 from r2dist.train.evaluation_phase import evaluate_policy
+from r2dist.train.rollout_queue import RolloutQueue, SampledBatch, load_inflight
 from r2dist.train.sft import save_checkpoint
 from r2dist.train.timing import PhaseTimer
 from r2dist.workers.learner import GRPOBatch
 
 
-def grpo_step(ctx: RunContext, workers, step: int) -> tuple[dict[str, float], list]:
-    """One GRPO iteration; returns its metrics and the scored responses."""
+def grpo_step(
+    ctx: RunContext, workers, step: int, queue: RolloutQueue | None = None
+) -> tuple[dict[str, float], list]:
+    """One GRPO iteration; returns its metrics and the scored responses.
+
+    ``queue``: the run's rollouts ahead of the learner (``rollout_queue``); None is the
+    synchronous step on its own (tools and tests that drive steps one at a time).
+    """
     cfg, rollout, reward, learner = ctx.cfg, *workers
+    if queue is None:
+        queue = RolloutQueue(cfg, ctx.train, rollout, step, step + 1)
     G = cfg.rollout.group_size
     timer = PhaseTimer()
     with timer("step"):
-        ids = step_ids([s.id for s in ctx.train.samples], cfg.grpo.prompts_per_step, cfg.seed, "grpo", step)
-        with timer("rollout"):
-            groups = rollout.generate("train", ids, G, sampling_params(cfg, step))
-        responses = [g for group in groups for g in group]
-        row_ids = [i for i in ids for _ in range(G)]
+        queue.fill(step)
+        with timer("rollout_wait"):
+            sampled = queue.take(step)
+        responses, row_ids = sampled.responses, sampled.row_ids
         with timer("reward"):
             scores = reward.score("train", row_ids, [r.text for r in responses])
         rewards = torch.as_tensor(scores.reward, dtype=torch.float32)
         advantages = group_advantages(rewards, G, cfg.algorithm.advantage_std)
-        batch = GRPOBatch("train", row_ids, [r.token_ids for r in responses])
+        batch = GRPOBatch("train", row_ids, [r.token_ids for r in responses], behaviour(cfg, sampled))
         with timer("ref"):
             # One update per batch: the learner takes logp_old from its own forward.
             old_logp = learner.logprobs(batch) if cfg.algorithm.num_iterations > 1 else None
@@ -45,13 +51,38 @@ def grpo_step(ctx: RunContext, workers, step: int) -> tuple[dict[str, float], li
         with timer("sync"):
             rollout.load_weights(learner.weights(), version=step + 1)
     metrics = step_metrics(cfg, stats, scores, rewards, responses, timer, learner.skipped_steps)
+    metrics.update(async_metrics(step, sampled, timer, queue.dropped))
     metrics.update(reward.metrics())
     return metrics, list(zip(row_ids, responses, scores.rows(), strict=True))
 
 
-def sampling_params(cfg, step: int) -> SamplingParams:
-    r = cfg.rollout
-    return SamplingParams(r.temperature, r.top_p, r.max_new_tokens, False, step_seed(cfg.seed, "grpo", step))
+def behaviour(cfg, sampled: SampledBatch) -> list[list[float]] | None:
+    """The engine's log-probs for the decoupled objective; None for a synchronous run,
+    whose batch the current weights sampled."""
+    if cfg.algorithm.max_staleness == 0:
+        return None
+    if any(r.logprobs is None for r in sampled.responses):
+        raise RuntimeError(
+            "algorithm.max_staleness > 0 needs the behaviour log-probs of every sampled "
+            f"token, and rollout.engine={cfg.rollout.engine} returned none"
+        )
+    return [r.logprobs for r in sampled.responses]
+
+
+def async_metrics(step: int, sampled: SampledBatch, timer: PhaseTimer, dropped: int) -> dict[str, float]:
+    """How stale the batch was and who waited for whom (docs/ray.md, "Asynchronous")."""
+    t = timer.seconds
+    staleness = float(step - sampled.version)
+    learner_busy = t["ref"] + t["update"]
+    return {
+        keys.ASYNC_STALENESS_MEAN: staleness,
+        keys.ASYNC_STALENESS_MAX: staleness,
+        keys.ASYNC_DROPPED_BATCHES: float(dropped),
+        keys.timing("rollout"): sampled.generate_s,
+        keys.timing("learner_wait"): max(t["step"] - sampled.generate_s, 0.0),
+        keys.ASYNC_ROLLOUT_IDLE: max(1.0 - sampled.generate_s / t["step"], 0.0),
+        keys.ASYNC_LEARNER_IDLE: max(1.0 - learner_busy / t["step"], 0.0),
+    }
 
 
 def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict[str, float]:
@@ -65,6 +96,7 @@ def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict
         keys.ACTOR_GRAD_NORM: stats.get("grad_norm", float("nan")),
         keys.ACTOR_LR: stats["lr"],
         keys.ACTOR_SKIPPED_NONFINITE: skipped,
+        **({keys.ACTOR_BEHAVIOUR_WEIGHT: stats["behaviour_weight"]} if "behaviour_weight" in stats else {}),
         **{keys.reward_mean(t): means[t] for t in keys.REWARD_TERMS},
         "reward/valid_rate": means["valid_rate"],
         **group_stats(rewards, cfg.rollout.group_size),
@@ -81,16 +113,18 @@ def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict
 def run_grpo(
     ctx: RunContext, policy_path: Path | str, ref_path: Path | str, resume_from: Path | None, start_step: int
 ) -> Path:
-    """Train ``cfg.grpo.steps`` steps; the rollout worker is re-synced after each update."""
+    """Train ``cfg.grpo.steps`` steps; the rollout workers are re-synced after each update
+    and sample up to ``algorithm.max_staleness`` steps ahead (``rollout_queue``)."""
     cfg = ctx.cfg
     start = resume_from or policy_path
     learner = ctx.runtime.learner("grpo", start, ref_path)
     if resume_from is not None:
         learner.load_state(resume_from)
     workers = (ctx.runtime.rollout(start), ctx.runtime.reward(), learner)
+    queue = RolloutQueue(cfg, ctx.train, workers[0], start_step, cfg.grpo.steps, load_inflight(resume_from))
     with stage_progress("grpo", cfg.grpo.steps, start_step, cfg.logging.progress) as bar:
         for step in range(start_step, cfg.grpo.steps):
-            metrics, scored = grpo_step(ctx, workers, step)
+            metrics, scored = grpo_step(ctx, workers, step, queue)
             global_step = ctx.global_step("grpo", step + 1)
             if (step + 1) % cfg.logging.log_every == 0:
                 ctx.tracker.log(metrics, global_step)
@@ -100,7 +134,7 @@ def run_grpo(
             if cfg.eval.every_n_steps and (step + 1) % cfg.eval.every_n_steps == 0 and step + 1 < cfg.grpo.steps:
                 evaluate_policy(ctx, workers[0], "grpo", global_step, write=False)
             if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.grpo.steps:
-                save_checkpoint(ctx, learner, TrainerState("grpo", step + 1, global_step))
+                save_checkpoint(ctx, learner, TrainerState("grpo", step + 1, global_step), queue.save)
     out = ctx.model_dir("grpo")
     learner.export(out)
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from r2dist.tracking import keys
@@ -44,9 +45,14 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
     return out
 
 
-def save_checkpoint(ctx: RunContext, learner, state: TrainerState) -> Path:
+def save_checkpoint(
+    ctx: RunContext, learner, state: TrainerState, save_more: Callable[[Path], None] | None = None
+) -> Path:
+    """``save_more(path)`` writes what else the stage must resume from (GRPO's batches in flight)."""
     path = checkpoint_dir(ctx.output_dir, state.global_step)
     learner.save(path)
+    if save_more is not None:
+        save_more(path)
     mark_complete(path, state)
     prune(ctx.output_dir, ctx.cfg.checkpoint.keep_last)
     return path

@@ -48,11 +48,16 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class GRPOBatch:
-    """N = prompts x G responses, prompt-major. ``response_ids[i]`` answers sample ``ids[i]``."""
+    """N = prompts x G responses, prompt-major. ``response_ids[i]`` answers sample ``ids[i]``.
+
+    ``behaviour_logprobs[i]``: the rollout engine's log p of each token of response i,
+    given when the batch is stale (max_staleness > 0) for the decoupled objective.
+    """
 
     split: str
     ids: list[str]
     response_ids: list[list[int]]
+    behaviour_logprobs: list[list[float]] | None = None
 
 
 def build_train_engine(cfg: Config, model, spec: OptimSpec) -> TrainEngine:
@@ -216,9 +221,11 @@ class Learner:
             logp = _target_logprobs(logits, micro, self._temperature)
             old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
             ref = _scatter(ref_logp[rows], mask) if ref_logp else None
+            behaviour = _behaviour(batch, rows, mask)
             loss, parts = grpo_loss(
                 logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
                 norm_length=self._norm_length(), global_num_seqs=n, global_num_tokens=num_tokens,
+                behaviour_logp=behaviour,
             )
             loss = loss * keep
             if not all_finite(loss, self.world_size):
@@ -341,6 +348,13 @@ def _target_logprobs(
 ) -> torch.Tensor:
     """[N, L-1]: log p(input_ids[:, t+1]) from logits[:, t] / temperature."""
     return token_logprobs(logits[:, :-1], batch.input_ids[:, 1:], temperature)
+
+
+def _behaviour(batch: GRPOBatch, rows: slice, mask: torch.Tensor) -> torch.Tensor | None:
+    """The engine's log-probs of ``rows`` in the [N, L-1] target layout, if the batch has them."""
+    if batch.behaviour_logprobs is None:
+        return None
+    return _scatter([torch.tensor(lp) for lp in batch.behaviour_logprobs[rows]], mask)
 
 
 def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -26,6 +28,26 @@ def build_engine(
 
     model = load_model(model_path, cfg.model).to(worker_device())
     return HFRolloutEngine(model, store.processor, device_key=device_key)
+
+
+@dataclass
+class Rollouts:
+    """One call's groups (prompt-major) and the seconds the engine spent generating
+    them: the controller's measure of how busy the rollout workers were."""
+
+    groups: list[list[Generation]]
+    generate_s: float
+
+
+@dataclass
+class Ready:
+    """A rollout computed when it was submitted (runtime=local), with the Ray group's
+    ``result()``: the controller's schedule does not know which runtime it drives."""
+
+    rollouts: Rollouts
+
+    def result(self) -> Rollouts:
+        return self.rollouts
 
 
 class RolloutWorker:
@@ -53,7 +75,16 @@ class RolloutWorker:
     def generate(
         self, split: str, ids: Sequence[str], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
-        return self.engine.generate(self.store.encode(split, ids), n, params)
+        return self.sample(split, ids, n, params).groups
+
+    def sample(self, split: str, ids: Sequence[str], n: int, params: SamplingParams) -> Rollouts:
+        start = time.perf_counter()
+        groups = self.engine.generate(self.store.encode(split, ids), n, params)
+        return Rollouts(groups, time.perf_counter() - start)
+
+    def submit(self, split: str, ids: Sequence[str], n: int, params: SamplingParams) -> Ready:
+        """In-process: generated now, in the controller's order."""
+        return Ready(self.sample(split, ids, n, params))
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
         """In-process sync (runtime=local)."""
