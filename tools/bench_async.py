@@ -10,8 +10,9 @@ One SFT model is trained first with the ``local`` recipe (``stages=[sft]``, kept
 have the lengths of a trained model rather than a random one's.
 
 - **speed**: the local recipe's GRPO stage under ``runtime=ray`` (its own local
-  cluster; the rollout, reward and learner actors each get a core's share, as on
-  any Ray cluster), ``algorithm.max_staleness`` 0 and 1 alternating for
+  cluster; ``OMP_NUM_THREADS=--ray-threads``, 1 by default, so that the rollout and
+  the learner actor each compute on one of the 2 cores, the share Ray gives a
+  1-CPU actor when the variable is unset), ``algorithm.max_staleness`` 0 and 1 alternating for
   ``--rounds`` rounds on this machine, ``--steps`` steps each, no eval, no wandb.
   Per k: the median step wall time (``timing_s/step``) and tokens/s after
   ``--warmup`` steps of each run, the medians of the phases, and ``speedup`` =
@@ -80,6 +81,7 @@ def step_rows(out: Path) -> list[dict]:
 
 
 def speed(out: Path, model: Path, steps: int, rounds: int, warmup: int, threads: int) -> dict:
+    """``threads``: OMP_NUM_THREADS of the Ray runs (their actors inherit it)."""
     rows: dict[int, list[list[dict]]] = {0: [], 1: []}
     for r in range(rounds):
         for k in rows:
@@ -189,7 +191,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=12, help="GRPO steps per speed run")
     parser.add_argument("--rounds", type=int, default=2, help="k=0 + k=1 pairs, alternating")
     parser.add_argument("--warmup", type=int, default=2, help="first steps of a run left out")
-    parser.add_argument("--threads", type=int, default=2, help="OMP_NUM_THREADS of the launcher")
+    parser.add_argument("--threads", type=int, default=2, help="OMP_NUM_THREADS of the local runs")
+    parser.add_argument("--ray-threads", type=int, default=1, help="OMP_NUM_THREADS of the Ray runs")
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_async"))
     parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                         help="added to every run (e.g. a quick check: sft.steps=20)")
@@ -207,7 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             record["learning"] = learning(out, model, args.threads)
             print_learning(record["learning"])
         if "speed" in parts:
-            record["speed"] = speed(out, model, args.steps, args.rounds, args.warmup, args.threads)
+            record["speed"] = speed(out, model, args.steps, args.rounds, args.warmup, args.ray_threads)
             print_speed(record["speed"])
             record["speedup"] = record["speed"]["speedup"]
     except RuntimeError as exc:
