@@ -84,21 +84,17 @@ class RolloutConfig:
 class RewardConfig:
     """Physics-grounded accuracy reward + format reward (docs/method.md §4)."""
 
-    lambda_pos: float = 1.0
-    lambda_ste: float = 1.0
-    lambda_vel: float = 1.0
-    lambda_tem: float = 1.0
-    use_pos: bool = True
-    use_ste: bool = True
-    use_vel: bool = True
-    use_tem: bool = True
-    use_format: bool = True
+    # Weight of each accuracy term in the penalty, by name (pos, ste, vel, tem; see
+    # r2dist.rewards.terms, where each term has its default weight): list only the terms
+    # you change; 0 turns a term off (it is still logged). ``reward.weights.tem=0``.
+    weights: dict[str, float] = field(default_factory=dict)
+    use_format: bool = True  # add the format reward (0/1) to r_acc; not a weight: outside P
     transform: str = "inv"  # inv: 1/(1+P) | exp: exp(-P) | neg: -P
     neg_floor: float = -100.0  # r_acc of an unparseable answer under "neg"
     steering: str = "heading"  # heading | bicycle
     wheelbase: float = 2.588  # metres, for the bicycle steering and feasibility
     heading_eps: float = 0.05  # metres: shorter segments carry the previous heading
-    # "module:function" of a user reward (see r2dist.rewards.registry); empty = built-in.
+    # "module:function" of a user reward (see r2dist.rewards.loader); empty = built-in.
     custom: str = ""
     num_workers: int = 1
     timeout_s: float = 30.0

@@ -25,7 +25,7 @@ usage: python -m r2dist.launch recipe=NAME_OR_PATH [key=value ...] [--dry-run]
 
   recipe=NAME_OR_PATH  a recipe name (below; more from $R2DIST_RECIPES) or a YAML file
   key=value            dotted overrides, values in YAML: grpo.steps=10 stages=[sft]
-                       reward.use_tem=false resume=auto
+                       reward.weights.tem=0 resume=auto
   --dry-run            resolve and check the config, print it; write nothing, train nothing
   -h, --help           this message
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import os
+import re
 import typing
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -35,6 +36,7 @@ from r2dist.validate import RecipeError, shown, validate
 
 RECIPES_ENV = "R2DIST_RECIPES"
 _SUFFIXES = (".yaml", ".yml")
+
 
 def recipe_dirs() -> list[Path]:
     """Directories searched for recipe names: ``$R2DIST_RECIPES`` entries first, then the repo's."""
@@ -71,7 +73,16 @@ def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
         problem = str(exc).splitlines()[0]
         raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
     assert isinstance(result, Config)
-    return validate(absolute_paths(result), origin)
+    return validate(_with_term_weights(absolute_paths(result)), origin)
+
+
+def _with_term_weights(cfg: Config) -> Config:
+    """``cfg`` with every reward term's weight written out (the recipe's or the term's
+    default), so a run's saved config says what it trained with."""
+    from r2dist.rewards.terms import TERMS
+
+    weights = {name: t.weight for name, t in TERMS.items()} | cfg.reward.weights
+    return dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, weights=weights))
 
 
 def _asks_rehearsal(layers: Sequence[tuple[str, dict[str, Any]]]) -> bool:
@@ -254,8 +265,23 @@ def _all_keys(section: type, prefix: str = "") -> Iterator[str]:
             yield from _all_keys(kind, f"{prefix}{name}.")
 
 
+# Keys removed from the schema and the key that replaced them (no silent translation:
+# a run's config says what it trains with).
+_RETIRED = (
+    (re.compile(r"reward\.lambda_(\w+)"), "reward.weights.{0}"),
+    (re.compile(r"reward\.use_(?!format$)(\w+)"), "reward.weights.{0} (0 turns the term off)"),
+)
+
+
 def _unknown_key(key: str, section: type, prefix: str, source: str) -> RecipeError:
     """An error for ``key`` naming the closest valid key of its section (or elsewhere)."""
+    for old, new in _RETIRED:
+        m = old.fullmatch(key)
+        if m:
+            return RecipeError(
+                f"key '{key}' in {source} was replaced by '{new.format(*m.groups())}' "
+                "(docs/method.md §4)"
+            )
     valid = [prefix + name for name in _fields(section)]
     leaf = key.rsplit(".", 1)[-1]  # first: a right name in the wrong section, e.g. grpo.kl_coef
     close = [k for k in _all_keys(Config) if k.rsplit(".", 1)[-1] == leaf][:1]
@@ -286,6 +312,9 @@ def _leaves(
             if not isinstance(value, Mapping):
                 raise RecipeError(f"key '{key}' in {source} is a section; got {shown(value)}")
             yield from _leaves(value, kind, f"{key}.", source)
+        elif isinstance(value, Mapping) and typing.get_origin(kind) is dict:
+            for item, v in value.items():  # one leaf per entry, so errors name the entry
+                yield f"{key}.{item}", v
         elif isinstance(value, Mapping):
             raise RecipeError(f"key '{key}' in {source} expects {_type_name(kind)}, got a mapping")
         else:
@@ -295,7 +324,7 @@ def _leaves(
 def _field_type(key: str) -> Any:
     kind: Any = Config
     for part in key.split("."):
-        kind = _fields(kind)[part]
+        kind = typing.get_args(kind)[1] if typing.get_origin(kind) is dict else _fields(kind)[part]
     return kind
 
 

@@ -154,9 +154,15 @@ RANGES: dict[str, Range] = {
 
 
 def lookup(cfg: Config, key: str) -> Any:
+    """The value of a dotted key; a key below a mapping field (``reward.weights.tem``) too."""
     value: Any = cfg
     for part in key.split("."):
-        value = getattr(value, part)
+        if isinstance(value, Mapping):
+            if part not in value:
+                raise AttributeError(key)
+            value = value[part]
+        else:
+            value = getattr(value, part)
     return value
 
 
@@ -226,12 +232,10 @@ def _rule_problems(cfg: Config) -> Iterator[Problem]:
                 yield Problem(key, "a dataset directory when data.source=disk; got ''")
     if cfg.reward.custom and not _CUSTOM_RE.fullmatch(cfg.reward.custom):
         yield Problem("reward.custom", f"'module:function' or ''; got {cfg.reward.custom!r}")
-    r = cfg.reward
-    terms_on = r.use_pos or r.use_ste or r.use_vel or r.use_tem or r.use_format
-    if "grpo" in cfg.stages and not r.custom and not terms_on:
+    if "grpo" in cfg.stages and not cfg.reward.custom and not _reward_varies(cfg):
         yield Problem(
             "reward.use_format",
-            "true while every other reward term is off: with no term on, every answer gets "
+            "true while every reward.weights.<term> is 0: with no term on, every answer gets "
             "the same reward and GRPO trains nothing; got false",
         )
     if cfg.learner.num_ranks > 1 and (cfg.runtime != "ray" or cfg.learner.backend != "deepspeed"):
@@ -240,6 +244,14 @@ def _rule_problems(cfg: Config) -> Iterator[Problem]:
             "1 unless runtime=ray and learner.backend=deepspeed (ZeRO over several ranks); "
             f"got {cfg.learner.num_ranks}",
         )
+
+
+def _reward_varies(cfg: Config) -> bool:
+    """Whether some built-in reward term is on (an unknown term is reported elsewhere)."""
+    from r2dist.rewards.terms import TERMS
+
+    r = cfg.reward
+    return r.use_format or any(r.weights.get(k, t.weight) != 0 for k, t in TERMS.items())
 
 
 def _library_problems(cfg: Config) -> Iterator[Problem]:
@@ -256,7 +268,7 @@ def _library_problems(cfg: Config) -> Iterator[Problem]:
             check()
         except ValueError as exc:
             message = str(exc)
-            named = [k for k in re.findall(r"\w+\.\w+", message) if _is_key(cfg, k)]
+            named = [k for k in re.findall(r"\w+(?:\.\w+)+", message) if _is_key(cfg, k)]
             yield Problem(named[0] if named else section, message=message)
 
 

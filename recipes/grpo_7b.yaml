@@ -74,12 +74,12 @@ checkpoint:
 
 # Ablations of the paper (docs/method.md §3), as override lines (add an output_dir each):
 # without each reward term:
-#   python -m r2dist.launch recipe=grpo_7b reward.use_pos=false output_dir=outputs/grpo_7b_no_pos
-#   python -m r2dist.launch recipe=grpo_7b reward.use_ste=false output_dir=outputs/grpo_7b_no_ste
-#   python -m r2dist.launch recipe=grpo_7b reward.use_vel=false output_dir=outputs/grpo_7b_no_vel
-#   python -m r2dist.launch recipe=grpo_7b reward.use_tem=false output_dir=outputs/grpo_7b_no_tem
-# lambda = (0.4, 0.3, 0.2, 0.1) for (pos, ste, vel, tem):
-#   python -m r2dist.launch recipe=grpo_7b reward.lambda_pos=0.4 reward.lambda_ste=0.3 reward.lambda_vel=0.2 reward.lambda_tem=0.1 output_dir=outputs/grpo_7b_lambda
+#   python -m r2dist.launch recipe=grpo_7b reward.weights.pos=0 output_dir=outputs/grpo_7b_no_pos
+#   python -m r2dist.launch recipe=grpo_7b reward.weights.ste=0 output_dir=outputs/grpo_7b_no_ste
+#   python -m r2dist.launch recipe=grpo_7b reward.weights.vel=0 output_dir=outputs/grpo_7b_no_vel
+#   python -m r2dist.launch recipe=grpo_7b reward.weights.tem=0 output_dir=outputs/grpo_7b_no_tem
+# weights (lambda) = (0.4, 0.3, 0.2, 0.1) for (pos, ste, vel, tem):
+#   python -m r2dist.launch recipe=grpo_7b reward.weights.pos=0.4 reward.weights.ste=0.3 reward.weights.vel=0.2 reward.weights.tem=0.1 output_dir=outputs/grpo_7b_lambda
 # beta (KL coefficient) in {0.02, 0.04, 0.06}:
 #   python -m r2dist.launch recipe=grpo_7b algorithm.kl_coef=0.02 output_dir=outputs/grpo_7b_kl002
 #   python -m r2dist.launch recipe=grpo_7b algorithm.kl_coef=0.06 output_dir=outputs/grpo_7b_kl006

@@ -8,13 +8,10 @@
 # from literal text in the answer, so in practice only the position term acts
 # (approximate that with the override line below), and it adds a +0.2 bonus
 # for answers of 320-512 tokens when accuracy > 0.1 (that needs a user reward
-# through reward.custom, see r2dist.rewards.registry).
-#   python -m r2dist.launch recipe=released_reward reward.use_vel=false reward.use_tem=false output_dir=outputs/released_reward_pos_only
+# through reward.custom, see r2dist.rewards.loader).
+#   python -m r2dist.launch recipe=released_reward reward.weights.vel=0 reward.weights.tem=0 output_dir=outputs/released_reward_pos_only
 extends: grpo_7b
 output_dir: outputs/released_reward
 reward:
-  lambda_pos: 1.0
-  lambda_ste: 0.0
-  lambda_vel: 1.0
-  lambda_tem: 1.0
+  weights: {pos: 1.0, ste: 0.0, vel: 1.0, tem: 1.0}
   transform: inv

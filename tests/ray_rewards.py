@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 from r2dist.config import RewardConfig
 from r2dist.data.schema import Sample
-from r2dist.rewards.registry import PhysicsReward
+from r2dist.rewards.loader import PhysicsReward
 
 
 def flaky(responses: Sequence[str], samples: Sequence[Sample]):

@@ -40,6 +40,8 @@ def _flat(cfg, prefix: str = "") -> dict:
         key = f"{prefix}{field.name}"
         if dataclasses.is_dataclass(value):
             out.update(_flat(value, key + "."))
+        elif isinstance(value, dict):  # reward.weights
+            out.update({f"{key}.{k}": v for k, v in value.items()})
         else:
             out[key] = value
     return out
@@ -55,7 +57,7 @@ SFT_LINES = _ablation_lines("sft_7b")
 
 
 def test_every_paper_ablation_has_a_line():
-    assert len(GRPO_LINES) == 4 + 1 + 2 + 3 + 1  # terms, lambda, beta, G, no SFT
+    assert len(GRPO_LINES) == 4 + 1 + 2 + 3 + 1  # terms, weights, beta, G, no SFT
     assert len(SFT_LINES) == 3  # no structure, no reflection, answer only
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reward_oracle import parse_one
 
 from r2dist.data.prompts import format_response
 from r2dist.driving.answer import (
@@ -14,7 +15,6 @@ from r2dist.driving.answer import (
     parse_answers,
     parse_responses,
 )
-from r2dist.rewards.reference import parse_one
 
 BODY = "(1.00, 0.00), (2.00, 0.10), (3.00, 0.25), (4.00, 0.45), (5.00, 0.70), (6.00, 1.00)"
 EXPECTED = np.array([[1, 0], [2, 0.1], [3, 0.25], [4, 0.45], [5, 0.7], [6, 1.0]])

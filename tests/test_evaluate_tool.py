@@ -136,7 +136,7 @@ def test_tool_writes_the_hand_computed_metrics(tool_run) -> None:
     assert rw["total"] == pytest.approx((2 + 1 + 1 / (1 + p)) / 3)
     assert rw["format"] == pytest.approx(2 / 3)
     assert rw["r_acc"] == pytest.approx((1 + 1 / (1 + p)) / 3)
-    assert rw["r_pos"] == pytest.approx(0.25 * 91 / 6 / 2)  # over the valid answers
+    assert rw["pos"] == pytest.approx(0.25 * 91 / 6 / 2)  # over the valid answers
     assert rw["penalty"] == pytest.approx(p / 2)
     # Feasibility: s1 leaves heading 0 at atan(0.25) over a first chord of 2.06 m:
     # kappa_1 = 0.245 / (2.06 / 2) = 0.238 1/m, radius 4.2 m < 4.58 m; its lateral
@@ -149,11 +149,11 @@ def test_tool_writes_per_sample_rows_and_plots(tool_run) -> None:
     assert proc.returncode == 0, proc.stderr
     rows = [json.loads(line) for line in (out / "per_sample.jsonl").read_text().splitlines()]
     assert [r["id"] for r in rows] == ["s0", "s1", "s2"]
-    assert rows[0]["collision"] == [False] * 5 + [True] and rows[0]["reward"] == 2.0
+    assert rows[0]["collision"] == [False] * 5 + [True] and rows[0]["total"] == 2.0
     assert rows[1]["l2"] == pytest.approx((0.5 * K).tolist())
     assert rows[2] == {
-        "id": "s2", "valid": False, "format": 0.0, "r_pos": None, "r_ste": None,
-        "r_vel": None, "r_tem": None, "penalty": None, "r_acc": 0.0, "reward": 0.0,
+        "id": "s2", "valid": False, "format": 0.0, "pos": None, "ste": None,
+        "vel": None, "tem": None, "penalty": None, "r_acc": 0.0, "total": 0.0,
         "l2": None, "collision": None,
     }  # fmt: skip
     for name in ("l2_horizon.png", "bev_worst_01.png", "bev_worst_02.png"):
@@ -210,7 +210,7 @@ def test_no_valid_answer_gives_nulls_not_nan(samples, tmp_path: Path) -> None:
     m = result.metrics
     assert m["num_valid"] == 0 and m["valid_rate"] == 0.0
     assert set(m["stp3"].values()) == {None} and set(m["autodrive_r2"].values()) == {None}
-    assert set(m["feasibility"].values()) == {None} and m["reward"]["r_pos"] is None
+    assert set(m["feasibility"].values()) == {None} and m["reward"]["pos"] is None
     assert m["reward"]["total"] == 0.0
     write_report(result, samples, tmp_path)  # allow_nan=False: raises on any NaN
     assert "-" in format_table(m)

@@ -173,7 +173,7 @@ BAD_VALUES = {
     "got ['grpo', 'sft']",
     # check_algorithm_config, now called at load
     "algorithm.clip_eps_low=1.5": ": algorithm.clip_eps_low must be in [0, 1), got 1.5",
-    "reward.lambda_pos=-1": ": reward.lambda_pos=-1.0; expected a finite number >= 0",
+    "reward.weights.pos=-1": ": reward.weights.pos=-1.0; expected a finite number >= 0",
 }
 
 
@@ -187,7 +187,9 @@ def test_a_value_that_would_train_nothing_or_die_late_fails_at_load(override: st
 
 
 def test_a_reward_with_every_term_off_is_refused(capsys):
-    off = [f"reward.use_{t}=false" for t in ("pos", "ste", "vel", "tem", "format")]
+    off = [f"reward.weights.{t}=0" for t in ("pos", "ste", "vel", "tem")] + [
+        "reward.use_format=false"
+    ]
     rc, lines = cli(capsys, "recipe=smoke", *off, "--dry-run")
     assert rc == 2 and len(lines) == 1
     assert lines[0].startswith(

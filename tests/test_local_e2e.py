@@ -97,7 +97,7 @@ def test_smoke_writes_summary_metrics_checkpoints_and_wandb(reference_run: Path)
     logged = set().union(*rows)
     for key in (
         "actor/pg_loss", "actor/kl", "actor/clipfrac", "actor/entropy", "actor/grad_norm", "actor/lr",
-        "reward/total/mean", "reward/format/mean", "reward/r_pos/mean", "reward/group_std/mean",
+        "reward/total/mean", "reward/format/mean", "reward/pos/mean", "reward/group_std/mean",
         "reward/frac_zero_std", "response_length/mean", "response_length/clip_ratio",
         "timing_s/rollout", "timing_s/reward", "timing_s/ref", "timing_s/update", "timing_s/sync",
         "timing_s/step", "perf/tokens_per_s", "eval/valid_rate", "sft/loss",

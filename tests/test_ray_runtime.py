@@ -15,7 +15,7 @@ import torch
 from ray_fixtures import build_world, start_local_ray, tiny_config
 
 from r2dist.data.io import load_dataset
-from r2dist.rewards.registry import PhysicsReward
+from r2dist.rewards.loader import PhysicsReward
 from r2dist.rollout.base import SamplingParams
 from r2dist.runtime.actors import StaleWeightsError
 from r2dist.runtime.learner_group import LearnerGroupError

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import shlex
 import subprocess
 import sys
@@ -155,19 +156,23 @@ def test_choices_and_ranges_name_real_keys_and_admit_the_defaults() -> None:
 
 def test_empty_recipe_gives_the_schema_defaults(recipe_dir: Path) -> None:
     _write(recipe_dir / "empty.yaml", "")
-    # The defaults, with their local paths (output_dir, data.cache_dir) made absolute.
-    assert load_config("empty") == absolute_paths(Config())
+    # The defaults, with their local paths (output_dir, data.cache_dir) made absolute
+    # and every reward term's default weight written out.
+    defaults = absolute_paths(Config())
+    weights = {"pos": 1.0, "ste": 1.0, "vel": 1.0, "tem": 1.0}
+    reward = dataclasses.replace(defaults.reward, weights=weights)
+    assert load_config("empty") == dataclasses.replace(defaults, reward=reward)
     assert load_config("empty").output_dir == str(Path.cwd() / Config().output_dir)
 
 
 def test_extends_chain_in_a_user_directory(recipe_dir: Path) -> None:
     (recipe_dir / "abl").mkdir()
     _write(recipe_dir / "mid.yaml", "extends: smoke\ngrpo:\n  steps: 7\n")
-    _write(recipe_dir / "abl" / "top.yaml", "extends: mid\nreward:\n  use_tem: false\n")
+    _write(recipe_dir / "abl" / "top.yaml", "extends: mid\nreward:\n  weights: {tem: 0}\n")
     cfg = load_config("abl/top")
-    assert (cfg.grpo.steps, cfg.reward.use_tem, cfg.sft.steps, cfg.data.decimals) == (
+    assert (cfg.grpo.steps, cfg.reward.weights, cfg.sft.steps, cfg.data.decimals) == (
         7,
-        False,
+        {"pos": 1.0, "ste": 1.0, "vel": 1.0, "tem": 0.0},
         4,
         1,
     )
@@ -189,7 +194,7 @@ def test_overrides_of_each_type() -> None:
         [
             "grpo.steps=12",
             "grpo.lr=1e-6",  # YAML 1.1 reads this as a string; the float field converts it
-            "reward.use_tem=false",
+            "reward.weights.tem=0",
             "model.name_or_path=Qwen/Qwen2.5-VL-3B-Instruct",
             "stages=[sft]",
             "eval.protocols=[stp3, uniad]",
@@ -200,14 +205,31 @@ def test_overrides_of_each_type() -> None:
             "grpo.steps=13",  # the later override wins
         ],
     )
-    assert (cfg.grpo.steps, cfg.grpo.lr, cfg.reward.use_tem) == (13, 1e-6, False)
+    assert (cfg.grpo.steps, cfg.grpo.lr, cfg.reward.weights["tem"]) == (13, 1e-6, 0.0)
     assert cfg.model.name_or_path == "Qwen/Qwen2.5-VL-3B-Instruct"
     assert (cfg.stages, cfg.eval.protocols) == (["sft"], ["stp3", "uniad"])
     assert (cfg.logging.run_name, cfg.output_dir, cfg.eval.max_new_tokens) == ("", "/tmp/x y", 50)
 
 
+@pytest.mark.parametrize(
+    ("override", "new_key"),
+    [
+        ("reward.use_tem=false", "reward.weights.tem (0 turns the term off)"),
+        ("reward.lambda_pos=0.4", "reward.weights.pos"),
+    ],
+)
+def test_a_retired_reward_key_names_its_replacement(override: str, new_key: str) -> None:
+    with pytest.raises(RecipeError, match=re.escape(f"was replaced by '{new_key}'")):
+        load_config("smoke", [override])
+
+
+def test_an_unknown_reward_term_names_the_known_ones() -> None:
+    with pytest.raises(RecipeError, match="key 'reward.weights.jerk' in override .*known: pos"):
+        load_config("smoke", ["reward.weights.jerk=1"])
+
+
 def test_saved_config_loads_back_to_the_same_config(tmp_path: Path) -> None:
-    cfg = load_config("grpo_7b", ["reward.lambda_pos=0.4", "stages=[sft, grpo]"])
+    cfg = load_config("grpo_7b", ["reward.weights.pos=0.4", "stages=[sft, grpo]"])
     save_config(cfg, tmp_path / "run" / "config.yaml")
     assert load_config(str(tmp_path / "run" / "config.yaml")) == cfg
     assert yaml.safe_load((tmp_path / "run" / "config.yaml").read_text()) == dataclasses.asdict(cfg)
@@ -360,4 +382,6 @@ def test_cli_dry_run_prints_the_resolved_config_and_writes_nothing(
     printed = capsys.readouterr().out
     assert "steps: 3" in printed and not out_dir.exists()
     saved = _write(tmp_path / "printed.yaml", printed)
-    assert load_config(str(saved)) == load_config("smoke", [f"output_dir={out_dir}", "grpo.steps=3"])
+    assert load_config(str(saved)) == load_config(
+        "smoke", [f"output_dir={out_dir}", "grpo.steps=3"]
+    )

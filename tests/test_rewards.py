@@ -1,4 +1,4 @@
-"""Format + physics rewards (r2dist.rewards): hand cases, properties, registry."""
+"""Format + physics rewards (r2dist.rewards): hand cases, properties, terms as data, loader."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from reward_oracle import score_one
 
 from r2dist.config import RewardConfig
 from r2dist.data.prompts import format_response
@@ -18,7 +19,6 @@ from r2dist.driving.answer import parse_answer
 from r2dist.driving.kinematics import heading_changes
 from r2dist.rewards import RewardBatch, load_reward_fn, score_batch
 from r2dist.rewards.physics import check_reward_config
-from r2dist.rewards.reference import score_one
 
 PI = math.pi
 # GT: 1 m per 0.5 s straight ahead, so v_gt_k = 2 m/s and theta_gt_k = 0.
@@ -40,16 +40,16 @@ def score(texts: list[str], cfg: RewardConfig | None = None, v0: float = 2.0) ->
 def test_hand_computed_terms_heading_steering() -> None:
     rb = score([respond(PRED)])
     # r_pos = (0 + 0 + 0 + 0 + 0 + 1^2) / 6
-    assert rb.r_pos[0] == pytest.approx(1 / 6)
+    assert rb.terms["pos"][0] == pytest.approx(1 / 6)
     # theta_6 = atan2(1, 1) = pi/4, all others 0: r_ste = (pi/4)^2 / 6 = 0.1028084
-    assert rb.r_ste[0] == pytest.approx((PI / 4) ** 2 / 6)
+    assert rb.terms["ste"][0] == pytest.approx((PI / 4) ** 2 / 6)
     # v_6 = |(1, 1)| / 0.5 = 2 sqrt(2); r_vel = (2 sqrt(2) - 2)^2 / 6 = 0.1143819
-    assert rb.r_vel[0] == pytest.approx((2 * math.sqrt(2) - 2) ** 2 / 6)
+    assert rb.terms["vel"][0] == pytest.approx((2 * math.sqrt(2) - 2) ** 2 / 6)
     # r_tem: heading jumps by pi/4 at k = 6; speed v_0 = 2 = v_1 .. v_5, then +0.828:
     # (pi/4)^2 / 6 + (2 sqrt(2) - 2)^2 / 6 = 0.2171903
-    assert rb.r_tem[0] == pytest.approx(0.21719029601388748)
+    assert rb.terms["tem"][0] == pytest.approx(0.21719029601388748)
     # P = 1/6 + 0.1028084 + 0.1143819 + 0.2171903 = 0.6010473; r_acc = 1 / 1.6010473
-    assert rb.penalty[0] == pytest.approx(0.6010472586944416)
+    assert rb.terms["penalty"][0] == pytest.approx(0.6010472586944416)
     assert rb.r_acc[0] == pytest.approx(0.6245911821587579)
     assert rb.format[0] == 1.0 and rb.valid[0]
     assert rb.reward[0] == pytest.approx(1.6245911821587579)
@@ -61,19 +61,19 @@ def test_transforms_and_weights() -> None:
     assert exp.r_acc[0] == pytest.approx(math.exp(-p))  # 0.5482372
     neg = score([respond(PRED)], RewardConfig(transform="neg"))
     assert neg.r_acc[0] == pytest.approx(-p)
-    # lambdas (0.4, 0.3, 0.2, 0.1): P = 0.4/6 + 0.3*0.1028084 + 0.2*0.1143819 + 0.1*0.2171903
-    cfg = RewardConfig(lambda_pos=0.4, lambda_ste=0.3, lambda_vel=0.2, lambda_tem=0.1)
+    # weights (0.4, 0.3, 0.2, 0.1): P = 0.4/6 + 0.3*0.1028084 + 0.2*0.1143819 + 0.1*0.2171903
+    cfg = RewardConfig(weights={"pos": 0.4, "ste": 0.3, "vel": 0.2, "tem": 0.1})
     weighted = 0.4 / 6 + 0.3 * 0.10280837917801415 + 0.2 * 0.11438191683587333 + 0.1 * 0.2171903
-    assert score([respond(PRED)], cfg).penalty[0] == pytest.approx(weighted)
+    assert score([respond(PRED)], cfg).terms["penalty"][0] == pytest.approx(weighted)
 
 
 @pytest.mark.parametrize("term", ["pos", "ste", "vel", "tem"])
 def test_each_term_switches_off(term: str) -> None:
     full = score([respond(PRED)])
-    off = score([respond(PRED)], RewardConfig(**{f"use_{term}": False}))
-    removed = getattr(full, f"r_{term}")[0]
-    assert off.penalty[0] == pytest.approx(full.penalty[0] - removed)
-    assert getattr(off, f"r_{term}")[0] == pytest.approx(removed)  # still reported
+    off = score([respond(PRED)], RewardConfig(weights={term: 0.0}))
+    removed = full.terms[term][0]
+    assert off.terms["penalty"][0] == pytest.approx(full.terms["penalty"][0] - removed)
+    assert off.terms[term][0] == pytest.approx(removed)  # still reported
 
 
 def test_bicycle_steering() -> None:
@@ -84,9 +84,9 @@ def test_bicycle_steering() -> None:
     # (It was atan(2.588 * (pi/4) / sqrt(2)) = 0.9629202 when dtheta was divided by ds_6
     # alone, which also gave a constant-radius turn half its angle at step 1.) GT deltas 0.
     delta = math.atan(2.588 * (PI / 4) / ((1 + math.sqrt(2)) / 2))
-    assert rb.r_ste[0] == pytest.approx(delta**2 / 6)
+    assert rb.terms["ste"][0] == pytest.approx(delta**2 / 6)
     # r_tem: (delta_6 - delta_5)^2 / 6 + the unchanged speed part (2 sqrt(2) - 2)^2 / 6
-    assert rb.r_tem[0] == pytest.approx(delta**2 / 6 + (2 * math.sqrt(2) - 2) ** 2 / 6)
+    assert rb.terms["tem"][0] == pytest.approx(delta**2 / 6 + (2 * math.sqrt(2) - 2) ** 2 / 6)
 
 
 def test_stopped_segments_carry_the_heading_and_angles_wrap() -> None:
@@ -95,22 +95,22 @@ def test_stopped_segments_carry_the_heading_and_angles_wrap() -> None:
     stop = np.array([[1, 0], [1, 0.01], [2, 0.01], [3, 0.01], [4, 0.01], [5, 0.01]], float)
     gt = np.array([[1, 0], [1, 0], [2, 0], [3, 0], [4, 0], [5, 0]], float)
     rb = score_batch([respond(stop)], gt[None], np.array([2.0]), RewardConfig())
-    assert rb.r_ste[0] == 0.0
-    assert rb.r_pos[0] == pytest.approx(5 * 0.01**2 / 6)
+    assert rb.terms["ste"][0] == 0.0
+    assert rb.terms["pos"][0] == pytest.approx(5 * 0.01**2 / 6)
     # GT heads at +179 deg, the prediction at -179 deg: the wrapped difference is 2 deg.
     a, b = math.radians(179), math.radians(-179)
     gt = np.array([[k * math.cos(a), k * math.sin(a)] for k in range(1, 7)])
     pred = np.array([[k * math.cos(b), k * math.sin(b)] for k in range(1, 7)])
     text = format_response("t", pred, 9)
     rb = score_batch([text], gt[None], np.array([2.0]), RewardConfig())
-    assert rb.r_ste[0] == pytest.approx(math.radians(2) ** 2, rel=1e-6)
+    assert rb.terms["ste"][0] == pytest.approx(math.radians(2) ** 2, rel=1e-6)
 
 
 def test_initial_speed_acts_on_the_temporal_term_only() -> None:
     # v_0 = 5 instead of 2: (v_1 - v_0)^2 / 6 grows from 0 to 9 / 6.
     slow, fast = score([respond(GT)], v0=2.0), score([respond(GT)], v0=5.0)
-    assert fast.r_tem[0] - slow.r_tem[0] == pytest.approx(9 / 6)
-    assert fast.r_pos[0] == slow.r_pos[0] == 0.0
+    assert fast.terms["tem"][0] - slow.terms["tem"][0] == pytest.approx(9 / 6)
+    assert fast.terms["pos"][0] == slow.terms["pos"][0] == 0.0
 
 
 def test_invalid_answers_get_the_floor() -> None:
@@ -118,8 +118,8 @@ def test_invalid_answers_get_the_floor() -> None:
     rb = score(texts)
     assert not rb.valid.any()
     assert rb.reward.tolist() == rb.r_acc.tolist() == rb.format.tolist() == [0.0] * 3
-    assert rb.penalty.tolist() == [0.0] * 3
-    assert all(row["r_pos"] is None and row["reward"] == 0.0 for row in rb.rows())
+    assert rb.terms["penalty"].tolist() == [0.0] * 3
+    assert all(row["pos"] is None and row["total"] == 0.0 for row in rb.rows())
     neg = score(texts[:1] + [respond(GT + 500.0)], RewardConfig(transform="neg", neg_floor=-50))
     assert neg.r_acc.tolist() == [-50.0, -50.0]  # a wild valid answer is clamped to the floor
 
@@ -137,7 +137,7 @@ def test_batch_rows_means_concat() -> None:
     means = rb.means()
     assert means["valid_rate"] == pytest.approx(2 / 3)
     assert means["total"] == pytest.approx(rb.reward.mean())
-    assert means["r_pos"] == pytest.approx((0 + 1 / 6) / 2)  # over valid rows only
+    assert means["pos"] == pytest.approx((0 + 1 / 6) / 2)  # over valid rows only
     both = RewardBatch.concat([rb, rb.subset(np.array([2, 0]))])
     assert len(both) == 5 and both.valid.tolist() == [True, True, False, False, True]
     assert len(RewardBatch.concat([])) == 0 and RewardBatch.concat([]).means()["total"] == 0.0
@@ -150,15 +150,23 @@ def test_batch_rows_means_concat() -> None:
     [
         {"transform": "log"},
         {"steering": "ackermann"},
-        {"lambda_pos": -1.0},
-        {"lambda_tem": math.inf},
+        {"weights": {"pos": -1.0}},
+        {"weights": {"tem": math.inf}},
+        {"weights": {"jerk": 1.0}},
         {"heading_eps": 0.0},
         {"wheelbase": 0.0},
     ],
 )
 def test_bad_config_is_named(change: dict) -> None:
-    with pytest.raises(ValueError, match=f"reward.{next(iter(change))}"):
+    key, value = next(iter(change.items()))
+    name = f"{key}.{next(iter(value))}" if isinstance(value, dict) else key
+    with pytest.raises(ValueError, match=f"reward.{name}"):
         check_reward_config(RewardConfig(**change))
+
+
+def test_unknown_term_names_the_known_ones() -> None:
+    with pytest.raises(ValueError, match="known: pos, ste, vel, tem"):
+        check_reward_config(RewardConfig(weights={"jerk": 1.0}))
 
 
 def test_bad_targets_are_an_error() -> None:
@@ -176,9 +184,9 @@ configs = st.builds(
     RewardConfig,
     transform=st.sampled_from(["inv", "exp", "neg"]),
     steering=st.sampled_from(["heading", "bicycle"]),
-    lambda_pos=st.floats(0, 2),
-    lambda_ste=st.floats(0, 2),
-    use_vel=st.booleans(),
+    weights=st.fixed_dictionaries(
+        {"pos": st.floats(0, 2), "ste": st.floats(0, 2), "vel": st.sampled_from([0.0, 1.0])}
+    ),
     use_format=st.booleans(),
 )
 
@@ -192,7 +200,7 @@ def _forward(rng_seed: int) -> np.ndarray:
 
 @settings(max_examples=150, deadline=None)
 @given(trajectories, trajectories, st.floats(0, 20), configs)
-def test_vectorised_equals_reference(pred, gt, v0, cfg) -> None:
+def test_vectorised_equals_the_oracle(pred, gt, v0, cfg) -> None:
     text = format_response("t", pred, 3)
     if cfg.steering == "bicycle":
         # A segment reversing its predecessor turns by exactly +-pi, where the sign of
@@ -201,9 +209,9 @@ def test_vectorised_equals_reference(pred, gt, v0, cfg) -> None:
             turn = np.abs(heading_changes(traj[None], RewardConfig().heading_eps))
             assume(not np.any(np.abs(turn - PI) < 1e-9))
     row = score_batch([text], gt[None], np.array([v0]), cfg).rows()[0]
-    ref = score_one(text, gt, v0, cfg)
-    assert row.keys() == ref.keys()
-    for k, v in ref.items():
+    oracle = score_one(text, gt, v0, cfg)
+    assert row.keys() == oracle.keys()
+    for k, v in oracle.items():
         assert row[k] == (pytest.approx(v, rel=1e-9, abs=1e-12) if isinstance(v, float) else v)
 
 
@@ -211,13 +219,14 @@ def test_vectorised_equals_reference(pred, gt, v0, cfg) -> None:
 @given(st.integers(0, 2**31), st.floats(0, 20))
 def test_perfect_answer_has_zero_errors_and_the_best_reward(seed, v0) -> None:
     gt = np.round(_forward(seed), 2)
-    for cfg in (RewardConfig(), RewardConfig(use_tem=False), RewardConfig(transform="exp")):
+    no_tem = RewardConfig(weights={"tem": 0.0})
+    for cfg in (RewardConfig(), no_tem, RewardConfig(transform="exp")):
         rb = score_batch([respond(gt)], gt[None], np.array([v0]), cfg)
-        assert rb.r_pos[0] == rb.r_ste[0] == rb.r_vel[0] == 0.0
+        assert rb.terms["pos"][0] == rb.terms["ste"][0] == rb.terms["vel"][0] == 0.0
         # Only r_tem (smoothness of the prediction itself, no reference) remains.
-        expected_p = rb.r_tem[0] if cfg.use_tem else 0.0
-        assert rb.penalty[0] == pytest.approx(expected_p)
-    best = score_batch([respond(gt)], gt[None], np.array([v0]), RewardConfig(use_tem=False))
+        expected_p = rb.terms["tem"][0] if cfg is not no_tem else 0.0
+        assert rb.terms["penalty"][0] == pytest.approx(expected_p)
+    best = score_batch([respond(gt)], gt[None], np.array([v0]), no_tem)
     assert best.r_acc[0] == 1.0  # the transform's maximum
 
 
@@ -231,7 +240,7 @@ def test_reward_falls_as_a_uniform_offset_grows(seed, angle) -> None:
     direction = np.array([math.cos(angle), math.sin(angle)])
     texts = [respond(gt + s * direction) for s in offsets]
     n = len(texts)
-    rb = score_batch(texts, np.stack([gt] * n), np.full(n, 5.0), RewardConfig(use_tem=False))
+    rb = score_batch(texts, np.stack([gt] * n), np.full(n, 5.0), RewardConfig(weights={"tem": 0.0}))
     assert (np.diff(rb.reward) <= 1e-12).all()
     assert rb.reward[-1] < rb.reward[0]
 
@@ -241,11 +250,11 @@ def test_reward_falls_as_a_uniform_offset_grows(seed, angle) -> None:
 def test_any_text_gets_a_finite_reward(text, transform) -> None:
     for t in (text, f"<answer>{text}</answer>", f"<think>{text}</think><answer>{text}</answer>"):
         rb = score([t], RewardConfig(transform=transform))
-        for f in dataclasses.fields(rb):
-            assert np.isfinite(getattr(rb, f.name).astype(float)).all()
+        for values in (rb.reward, rb.format, rb.r_acc, *rb.terms.values()):
+            assert np.isfinite(values).all()
 
 
-# --------------------------------------------------------------------------- registry
+# --------------------------------------------------------------------------- loader
 
 
 def _sample(i: int) -> Sample:

@@ -43,7 +43,7 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
     out = offline / "run_a"
     cfg = Config()
     with Tracker(cfg, out) as tracker:
-        tracker.log({keys.ACTOR_KL: 0.5, keys.reward_mean("r_pos"): np.float32(0.25)}, step=0)
+        tracker.log({keys.ACTOR_KL: 0.5, keys.reward_mean("pos"): np.float32(0.25)}, step=0)
         tracker.log({keys.ACTOR_KL: float("nan"), "count": np.int64(3)}, step=1)
         fig, ax = plt.subplots()
         ax.plot([0, 1], [0, 2])
@@ -54,7 +54,7 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
 
     lines = _lines(out / "metrics.jsonl")
     assert [line["step"] for line in lines] == [0, 1]
-    assert lines[0]["actor/kl"] == 0.5 and lines[0]["reward/r_pos/mean"] == 0.25
+    assert lines[0]["actor/kl"] == 0.5 and lines[0]["reward/pos/mean"] == 0.25
     assert lines[1]["actor/kl"] is None and lines[1]["count"] == 3  # NaN -> null, ints stay ints
     assert all(isinstance(line["time"], float) for line in lines)
     assert images == [out / "media" / "eval_bev" / "step_000001_0.png"] and images[0].stat().st_size
@@ -65,7 +65,7 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
     (run_dir,) = _offline_runs(out)
     history_file = run_dir / f"run-{run_id}.wandb"  # the run's record log: history and all
     history = history_file.read_bytes()
-    assert b"actor/kl" in history and b"reward/r_pos/mean" in history
+    assert b"actor/kl" in history and b"reward/pos/mean" in history
     assert list((run_dir / "files" / "media" / "images").rglob("*.png"))
     assert list((run_dir / "files" / "media" / "table").rglob("*.table.json"))
     assert (out / RUN_ID_FILE).read_text().strip() == run_id
@@ -75,7 +75,7 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
         resumed.log({keys.ACTOR_KL: 0.25}, step=0)  # a step logged again merges into its line
     lines = _lines(out / "metrics.jsonl")
     assert [line["step"] for line in lines] == [0, 1]
-    assert (lines[0]["actor/kl"], lines[0]["reward/r_pos/mean"]) == (0.25, 0.25)
+    assert (lines[0]["actor/kl"], lines[0]["reward/pos/mean"]) == (0.25, 0.25)
     runs = _offline_runs(out)
     assert len(runs) == 2 and all(f"-{run_id}" in run.name for run in runs)
     (resumed_log,) = {*runs[0].glob("*.wandb"), *runs[1].glob("*.wandb")} - {history_file}
@@ -133,11 +133,11 @@ def test_progress_bar_shows_step_figures_and_eta(capsys: pytest.CaptureFixture[s
 
 
 def test_metric_keys() -> None:
-    assert keys.reward_mean("r_tem") == "reward/r_tem/mean"
+    assert keys.reward_mean("tem") == "reward/tem/mean"
     assert [keys.timing(p) for p in ("rollout", "sync")] == ["timing_s/rollout", "timing_s/sync"]
     assert keys.eval_key("uniad", "l2_3s") == "eval/uniad/l2_3s"
-    with pytest.raises(KeyError, match="r_speed"):
-        keys.reward_mean("r_speed")
+    with pytest.raises(KeyError, match="reward/x"):
+        keys.reward_mean("reward/x")  # a name, not a path
 
 
 def test_flatten_eval() -> None:

@@ -266,7 +266,7 @@ def trl_dataset(setup: Setup):
 
 def trl_reward(setup: Setup):
     """r2dist's reward function in TRL's signature: one float per completion."""
-    from r2dist.rewards.registry import load_reward_fn
+    from r2dist.rewards.loader import load_reward_fn
 
     reward_fn, by_id = load_reward_fn(setup.cfg.reward), setup.train.by_id()
 

@@ -1,4 +1,4 @@
-"""Reward throughput: parse-and-score responses/s, vectorised vs the per-sample reference.
+"""Reward throughput: parse-and-score responses/s, vectorised vs the per-sample oracle.
 
     python tools/bench_reward.py [--sizes 64 256 ...] [--repeats 3] [--seed 0]
 
@@ -24,13 +24,16 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from functools import partial  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from r2dist.config import RewardConfig  # noqa: E402
 from r2dist.data.prompts import format_response, format_waypoints  # noqa: E402
 from r2dist.rewards import score_batch  # noqa: E402
-from r2dist.rewards.reference import score_one  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from reward_oracle import score_one  # noqa: E402  (the tests' plain-Python oracle)
 
 SIZES = (64, 256, 1024, 4096, 16384, 65536)
 POOL = 8192  # distinct responses, cycled to fill larger batches
@@ -138,23 +141,23 @@ def _rate(fn: Callable[[], object], n: int, repeats: int, min_time: float = 0.2)
     return best
 
 
-def reference_rewards(texts: list[str], targets: np.ndarray, v0: np.ndarray, cfg) -> np.ndarray:
+def oracle_rewards(texts: list[str], targets: np.ndarray, v0: np.ndarray, cfg) -> np.ndarray:
     """The per-sample baseline: one plain-Python ``score_one`` call per response."""
     rows = [score_one(t, g, v, cfg) for t, g, v in zip(texts, targets, v0, strict=True)]
-    return np.array([r["reward"] for r in rows])
+    return np.array([r["total"] for r in rows])
 
 
 def measure(n: int, seed: int, repeats: int, cfg: RewardConfig) -> dict[str, float]:
     texts, targets, v0 = make_batch(n, seed)
     fast = score_batch(texts, targets, v0, cfg)
-    diff = float(np.max(np.abs(fast.reward - reference_rewards(texts, targets, v0, cfg))))
+    diff = float(np.max(np.abs(fast.reward - oracle_rewards(texts, targets, v0, cfg))))
     vec = _rate(partial(score_batch, texts, targets, v0, cfg), n, repeats)
-    ref = _rate(partial(reference_rewards, texts, targets, v0, cfg), n, repeats)
+    oracle = _rate(partial(oracle_rewards, texts, targets, v0, cfg), n, repeats)
     return {
         "batch": n,
         "vectorised": round(vec),
-        "reference": round(ref),
-        "speedup": round(vec / ref, 2),
+        "oracle": round(oracle),
+        "speedup": round(vec / oracle, 2),
         "max_abs_diff": diff,
         "invalid_fraction": round(1.0 - float(fast.valid.mean()), 4),
         "format_fraction": round(float(fast.format.mean()), 4),
@@ -175,12 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     cfg = RewardConfig()
     results = []
-    print(f"{'batch':>7} {'vectorised/s':>14} {'reference/s':>13} {'speedup':>8} {'max|diff|':>10}")
+    print(f"{'batch':>7} {'vectorised/s':>14} {'oracle/s':>13} {'speedup':>8} {'max|diff|':>10}")
     for n in args.sizes:
         r = measure(n, args.seed, args.repeats, cfg)
         results.append(r)
         print(
-            f"{n:>7} {r['vectorised']:>14,} {r['reference']:>13,} {r['speedup']:>7.1f}x"
+            f"{n:>7} {r['vectorised']:>14,} {r['oracle']:>13,} {r['speedup']:>7.1f}x"
             f" {r['max_abs_diff']:>10.1e}"
         )
     last = results[-1]

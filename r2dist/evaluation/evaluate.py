@@ -38,13 +38,11 @@ from r2dist.driving.metrics import (
     l2_by_protocol,
     l2_errors,
 )
-from r2dist.rewards.batch import RewardBatch
+from r2dist.rewards.batch import SCORES, RewardBatch
+from r2dist.rewards.loader import targets_of
 from r2dist.rewards.physics import score_trajectories
-from r2dist.rewards.registry import targets_of
 
 Prediction = str | np.ndarray | Sequence[Sequence[float]] | None
-REWARD_KEYS = ("total", "format", "r_acc", "r_pos", "r_ste", "r_vel", "r_tem", "penalty")
-_ROW_KEYS = ("valid", "format", "r_pos", "r_ste", "r_vel", "r_tem", "penalty", "r_acc", "reward")
 
 
 @dataclass
@@ -87,11 +85,10 @@ def _mean_or_none(values: np.ndarray, scale: float = 1.0) -> np.ndarray | None:
 def _reward_means(rewards: RewardBatch, n_valid: int) -> dict[str, float | None]:
     """Means of the counted rows; the terms (defined on valid rows only) None without any."""
     means = rewards.means()
+    del means["valid_rate"]  # reported beside the reward block, over the counted rows
     if not len(rewards):
-        return dict.fromkeys(REWARD_KEYS)
-    return {
-        k: means[k] if n_valid or k in ("total", "format", "r_acc") else None for k in REWARD_KEYS
-    }
+        return dict.fromkeys(means)
+    return {k: v if n_valid or k in SCORES else None for k, v in means.items()}
 
 
 def _protocol_blocks(
@@ -120,7 +117,7 @@ def _per_sample(
     """The per_sample.jsonl rows; L2 and collision flags are None for invalid answers."""
     rows = []
     for i, (s, row) in enumerate(zip(samples, rewards.rows(), strict=True)):
-        out: dict[str, Any] = {"id": s.id, **{k: row[k] for k in _ROW_KEYS}}
+        out: dict[str, Any] = {"id": s.id, **row}
         out["l2"] = errors[i].tolist() if row["valid"] else None
         out["collision"] = collide[i].tolist() if row["valid"] else None
         rows.append(out)

@@ -1,8 +1,8 @@
-"""Format + physics-grounded accuracy rewards (docs/method.md §4) and the reward registry."""
+"""Format + physics-grounded accuracy rewards (docs/method.md §4) and the reward loader."""
 
 from r2dist.rewards.batch import RewardBatch
+from r2dist.rewards.loader import RewardFn, load_reward_fn
 from r2dist.rewards.physics import check_reward_config, score_batch, score_trajectories
-from r2dist.rewards.registry import RewardFn, load_reward_fn
 
 __all__ = [
     "RewardBatch",

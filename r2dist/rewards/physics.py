@@ -3,12 +3,10 @@
 With predicted waypoints p_k, ground truth g_k (k = 1..6), p_0 = g_0 = 0,
 v_k = |p_k - p_{k-1}| / dt, v_0 = the current ego speed, and theta_k the
 segment heading (``steering="heading"``) or the bicycle steering angle
-(``"bicycle"``), theta_0 = 0:
+(``"bicycle"``), theta_0 = 0, the accuracy terms r_c of ``r2dist.rewards.terms``
+(pos, ste, vel, tem) give
 
-    r_pos = mean |p_k - g_k|^2          r_vel = mean (v_k - v_gt_k)^2
-    r_ste = mean wrap(theta_k - theta_gt_k)^2
-    r_tem = mean wrap(theta_k - theta_{k-1})^2 + mean (v_k - v_{k-1})^2
-    P = sum of lambda_c r_c over the enabled terms
+    P = sum of w_c r_c over the terms (w_c = reward.weights.<c>; 0 turns a term off)
     r_acc = 1 / (1 + P) | exp(-P) | max(-P, neg_floor)   (inv | exp | neg)
 
 The paper writes r_acc = P, which as a reward would teach the policy to be
@@ -16,7 +14,7 @@ wrong; docs/method.md §4 maps it through a decreasing transform. An answer whos
 lenient parse fails gets the transform's floor (0 for inv/exp, ``neg_floor``
 for neg, which also clamps valid answers so that an unparseable answer is
 never better than a parsed one) and format 0.
-``r2dist.rewards.reference`` is the same formulas per sample in plain Python.
+``tests/reward_oracle.py`` is the same formulas per sample in plain Python.
 """
 
 from __future__ import annotations
@@ -31,10 +29,10 @@ from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.driving import kinematics as kin
 from r2dist.driving.answer import parse_responses
 from r2dist.rewards.batch import RewardBatch
+from r2dist.rewards.terms import TERMS, Kinematics, weights_of
 
 TRANSFORMS = ("inv", "exp", "neg")
 STEERINGS = ("heading", "bicycle")
-TERMS = ("pos", "ste", "vel", "tem")
 
 
 def check_reward_config(cfg: RewardConfig) -> None:
@@ -43,10 +41,7 @@ def check_reward_config(cfg: RewardConfig) -> None:
         raise ValueError(f"reward.transform={cfg.transform!r}; expected one of {TRANSFORMS}")
     if cfg.steering not in STEERINGS:
         raise ValueError(f"reward.steering={cfg.steering!r}; expected one of {STEERINGS}")
-    for term in TERMS:
-        lam = getattr(cfg, f"lambda_{term}")
-        if not (math.isfinite(lam) and lam >= 0):
-            raise ValueError(f"reward.lambda_{term}={lam}; expected a finite number >= 0")
+    weights_of(cfg.weights)
     if not (math.isfinite(cfg.wheelbase) and cfg.wheelbase > 0):
         raise ValueError(f"reward.wheelbase={cfg.wheelbase}; expected > 0")
     if not (math.isfinite(cfg.heading_eps) and cfg.heading_eps > 0):
@@ -62,33 +57,36 @@ def _angles(traj: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     return kin.headings(traj, cfg.heading_eps)
 
 
+def kinematics(pred: np.ndarray, gt: np.ndarray, v0: np.ndarray, cfg: RewardConfig) -> Kinematics:
+    """Speeds and angles of finite pred/gt [B, 6, 2], in one pass over both."""
+    b = pred.shape[0]
+    both = np.concatenate([pred, gt], axis=0)
+    v_both = kin.speeds(both, WAYPOINT_DT)
+    ang_both = _angles(both, cfg)
+    v0 = np.asarray(v0, dtype=np.float64).reshape(b)
+    return Kinematics(pred, gt, v0, v_both[:b], v_both[b:], ang_both[:b], ang_both[b:])
+
+
 def accuracy_terms(
     pred: np.ndarray, gt: np.ndarray, v0: np.ndarray, cfg: RewardConfig
 ) -> dict[str, np.ndarray]:
-    """``r_pos``, ``r_ste``, ``r_vel``, ``r_tem``: [B] each, for finite pred/gt [B, 6, 2]."""
-    b = pred.shape[0]
-    both = np.concatenate([pred, gt], axis=0)  # one kinematics pass for pred and gt
-    v_both = kin.speeds(both, WAYPOINT_DT)
-    ang_both = _angles(both, cfg)
-    v, v_gt = v_both[:b], v_both[b:]
-    ang, ang_gt = ang_both[:b], ang_both[b:]
-    d_ang = kin.wrap_angle(np.diff(ang, axis=1, prepend=0.0))
-    d_v = np.diff(v, axis=1, prepend=np.asarray(v0, dtype=np.float64).reshape(b, 1))
-    return {
-        "r_pos": ((pred - gt) ** 2).sum(axis=-1).mean(axis=1),
-        "r_ste": (kin.wrap_angle(ang - ang_gt) ** 2).mean(axis=1),
-        "r_vel": ((v - v_gt) ** 2).mean(axis=1),
-        "r_tem": (d_ang**2).mean(axis=1) + (d_v**2).mean(axis=1),
-    }
+    """Every registered term, [B] each, for finite pred/gt [B, 6, 2]."""
+    k = kinematics(pred, gt, v0, cfg)
+    return {name: t.fn(k) for name, t in TERMS.items()}
 
 
 def penalty(terms: dict[str, np.ndarray], cfg: RewardConfig) -> np.ndarray:
-    """P = sum of lambda_c r_c over the enabled terms."""
-    total = np.zeros_like(terms["r_pos"])
-    for term in TERMS:
-        if getattr(cfg, f"use_{term}"):
-            total = total + getattr(cfg, f"lambda_{term}") * terms[f"r_{term}"]
+    """P = sum of w_c r_c over the terms whose weight is not 0."""
+    total = np.zeros(len(next(iter(terms.values()))))
+    for name, w in weights_of(cfg.weights).items():
+        if w:
+            total = total + w * terms[name]
     return total
+
+
+def term_names(cfg: RewardConfig) -> tuple[str, ...]:
+    """The names in ``RewardBatch.terms`` of the built-in reward (none for ``reward.custom``)."""
+    return () if cfg.custom else (*TERMS, "penalty")
 
 
 def accuracy_floor(cfg: RewardConfig) -> float:
@@ -135,14 +133,9 @@ def score_trajectories(
     r_acc = np.where(valid, transform(p, cfg), accuracy_floor(cfg))
     fmt = (np.asarray(fmt, dtype=bool).reshape(-1) & valid).astype(np.float64)
     reward = r_acc + fmt if cfg.use_format else r_acc.copy()
-    zero = {k: np.where(valid, v, 0.0) for k, v in terms.items()}
+    terms["penalty"] = p
     return RewardBatch(
-        reward=reward,
-        format=fmt,
-        r_acc=r_acc,
-        penalty=np.where(valid, p, 0.0),
-        valid=valid,
-        **zero,
+        reward, fmt, r_acc, valid, {k: np.where(valid, v, 0.0) for k, v in terms.items()}
     )
 
 

@@ -23,7 +23,7 @@ from ray.exceptions import RayActorError, RayTaskError
 
 from r2dist.config import Config, RewardConfig
 from r2dist.rewards.batch import RewardBatch
-from r2dist.rewards.physics import accuracy_floor
+from r2dist.rewards.physics import accuracy_floor, term_names
 from r2dist.runtime.actors import RewardActor
 from r2dist.runtime.calls import RESTART_WAIT_S, gather, wait_alive
 from r2dist.tracking import keys
@@ -32,12 +32,13 @@ from r2dist.workers.distributed import shard
 log = logging.getLogger(__name__)
 
 
-
 def floor_batch(n: int, cfg: RewardConfig) -> RewardBatch:
-    """``n`` rows scored as unparseable answers."""
+    """``n`` rows scored as unparseable answers (with the terms the built-in reward logs)."""
     floor = np.full(n, accuracy_floor(cfg))
     zero = np.zeros(n)
-    return RewardBatch(floor, zero, floor, zero, zero, zero, zero, zero, np.zeros(n, dtype=bool))
+    return RewardBatch(
+        floor, zero, floor, np.zeros(n, dtype=bool), dict.fromkeys(term_names(cfg), zero)
+    )
 
 
 class RewardPool:

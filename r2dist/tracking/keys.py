@@ -1,7 +1,8 @@
 """Metric names, in one place so the trainer, the charts and the tests agree.
 
 Families follow verl's (``actor/*``, ``timing_s/*``, ``perf/*``); the reward
-terms are those of docs/method.md §4.
+names come from the step's RewardBatch (its scores and whatever terms the reward
+function gives, docs/method.md §4), so they are not listed here.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ SFT_GRAD_NORM = "sft/grad_norm"
 SFT_LR = "sft/lr"
 
 # Rewards of the sampled responses.
-REWARD_TERMS = ("total", "format", "r_acc", "r_pos", "r_ste", "r_vel", "r_tem")
+REWARD_VALID_RATE = "reward/valid_rate"  # answers whose lenient parse succeeded
 REWARD_GROUP_STD = "reward/group_std/mean"  # mean over groups of the std of r within a group
 REWARD_FRAC_ZERO_STD = "reward/frac_zero_std"  # groups whose rewards are all equal (no signal)
 REWARD_FAILED_CHUNKS = "reward/failed_chunks"  # reward calls that timed out or raised, so far
@@ -44,11 +45,11 @@ SAMPLES_TABLE = "samples/responses"
 BEV_PLOTS = "eval/bev"
 
 
-def reward_mean(term: str) -> str:
-    """``reward/<term>/mean`` for a term of ``REWARD_TERMS``."""
-    if term not in REWARD_TERMS:
-        raise KeyError(f"unknown reward term '{term}'; known: {', '.join(REWARD_TERMS)}")
-    return f"reward/{term}/mean"
+def reward_mean(name: str) -> str:
+    """``reward/<name>/mean`` for a score or term of a RewardBatch (an identifier)."""
+    if not name.isidentifier():
+        raise KeyError(f"reward name {name!r} is not an identifier")
+    return f"reward/{name}/mean"
 
 
 def timing(phase: str) -> str:

@@ -57,6 +57,7 @@ def sampling_params(cfg, step: int) -> SamplingParams:
 def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict[str, float]:
     lengths = np.array([len(r.token_ids) for r in responses])
     means = scores.means()
+    valid_rate = means.pop("valid_rate")
     out = {
         keys.ACTOR_PG_LOSS: stats.get("pg_loss", float("nan")),
         keys.ACTOR_KL: stats.get("kl", 0.0),
@@ -65,8 +66,8 @@ def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict
         keys.ACTOR_GRAD_NORM: stats.get("grad_norm", float("nan")),
         keys.ACTOR_LR: stats["lr"],
         keys.ACTOR_SKIPPED_NONFINITE: skipped,
-        **{keys.reward_mean(t): means[t] for t in keys.REWARD_TERMS},
-        "reward/valid_rate": means["valid_rate"],
+        **{keys.reward_mean(name): value for name, value in means.items()},
+        keys.REWARD_VALID_RATE: valid_rate,
         **group_stats(rewards, cfg.rollout.group_size),
         keys.RESPONSE_LENGTH_MEAN: float(lengths.mean()),
         keys.RESPONSE_LENGTH_MAX: float(lengths.max()),
@@ -107,6 +108,7 @@ def run_grpo(
 
 
 def log_samples_table(ctx: RunContext, scored: list, step: int, limit: int = 16) -> None:
-    columns = ["id", "response", "reward", "format", "r_pos", "r_ste", "r_vel", "r_tem"]
-    rows = [[sid, g.text, *(row[c] for c in columns[2:])] for sid, g, row in scored[:limit]]
+    names = [k for k in scored[0][2] if k != "valid"] if scored else []  # scores, then terms
+    columns = ["id", "response", *names]
+    rows = [[sid, g.text, *(row[c] for c in names)] for sid, g, row in scored[:limit]]
     ctx.tracker.log_table(keys.SAMPLES_TABLE, columns, rows, step)

@@ -6,7 +6,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from r2dist.config import Config
-from r2dist.rewards.registry import load_reward_fn
+from r2dist.rewards.loader import load_reward_fn
 from r2dist.tracking import keys
 from r2dist.workers.sample_store import SampleStore
 

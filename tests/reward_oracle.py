@@ -1,9 +1,11 @@
-"""The reward of one response in plain Python: the oracle for ``physics`` and the bench baseline.
+"""The reward of one response in plain Python: the oracle for ``r2dist.rewards.physics``
+(tests/test_rewards.py, tests/test_answer.py) and the baseline of tools/bench_reward.py.
 
-Written independently of the vectorised path: the answer text is read by a
-small hand tokenizer instead of regexes, and the kinematics are loops over
-waypoints with ``math``. The grammar and formulas are those documented in
-``r2dist.driving.answer`` and ``r2dist.rewards.physics``.
+Written independently of the vectorised path, so it lives with the tests and not in
+the package: the answer text is read by a small hand tokenizer instead of regexes,
+and the kinematics are loops over waypoints with ``math``. The grammar and formulas
+are those documented in ``r2dist.driving.answer``, ``r2dist.rewards.physics`` and
+``r2dist.rewards.terms``; only the four physics terms are written out here.
 """
 
 from __future__ import annotations
@@ -164,7 +166,7 @@ def _kinematics(pts: Sequence[Point], cfg: RewardConfig) -> tuple[list[float], l
 
 
 def terms_one(pred: Sequence[Point], gt: Sequence[Point], v0: float, cfg: RewardConfig) -> dict:
-    """r_pos, r_ste, r_vel, r_tem of one trajectory."""
+    """pos, ste, vel, tem of one trajectory."""
     v, ang = _kinematics(pred, cfg)
     v_gt, ang_gt = _kinematics(gt, cfg)
     r_pos = sum((p[0] - g[0]) ** 2 + (p[1] - g[1]) ** 2 for p, g in zip(pred, gt, strict=True)) / N
@@ -172,23 +174,24 @@ def terms_one(pred: Sequence[Point], gt: Sequence[Point], v0: float, cfg: Reward
     r_vel = sum((a - b) ** 2 for a, b in zip(v, v_gt, strict=True)) / N
     d_ang = sum(wrap(ang[k] - (ang[k - 1] if k else 0.0)) ** 2 for k in range(N)) / N
     d_v = sum((v[k] - (v[k - 1] if k else v0)) ** 2 for k in range(N)) / N
-    return {"r_pos": r_pos, "r_ste": r_ste, "r_vel": r_vel, "r_tem": d_ang + d_v}
+    return {"pos": r_pos, "ste": r_ste, "vel": r_vel, "tem": d_ang + d_v}
 
 
 def score_one(text: str, target: Sequence[Point], v0: float, cfg: RewardConfig) -> dict:
     """All reward fields of one response (the keys of ``RewardBatch.rows()``)."""
+    weights = {"pos": 1.0, "ste": 1.0, "vel": 1.0, "tem": 1.0, **cfg.weights}
     gt = [(float(x), float(y)) for x, y in target]
     pred = parse_one(text, strict=False)
     floor = cfg.neg_floor if cfg.transform == "neg" else 0.0
     if pred is None:
         row = {"valid": False, "format": 0.0, "r_acc": floor}
-        row.update(dict.fromkeys(("r_pos", "r_ste", "r_vel", "r_tem", "penalty")))
+        row.update(dict.fromkeys(("pos", "ste", "vel", "tem", "penalty")))
     else:
         terms = terms_one(pred, gt, float(v0), cfg)
         p = 0.0
-        for name in ("pos", "ste", "vel", "tem"):
-            if getattr(cfg, f"use_{name}"):
-                p += getattr(cfg, f"lambda_{name}") * terms[f"r_{name}"]
+        for name, value in terms.items():
+            if weights[name]:
+                p += weights[name] * value
         if cfg.transform == "inv":
             r_acc = 1.0 / (1.0 + p)
         elif cfg.transform == "exp":
@@ -197,5 +200,5 @@ def score_one(text: str, target: Sequence[Point], v0: float, cfg: RewardConfig) 
             r_acc = max(-p, cfg.neg_floor)
         fmt = 1.0 if parse_one(text, strict=True) is not None else 0.0
         row = {"valid": True, "format": fmt, "r_acc": r_acc, **terms, "penalty": p}
-    row["reward"] = row["r_acc"] + (row["format"] if cfg.use_format else 0.0)
+    row["total"] = row["r_acc"] + (row["format"] if cfg.use_format else 0.0)
     return row

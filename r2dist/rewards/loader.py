@@ -1,13 +1,14 @@
-"""Which reward a run uses: the built-in physics reward or a user's ``module:function``.
+"""Load the reward function of a run: the built-in physics reward or a user's ``module:function``.
 
 A reward function takes the batch of responses and their samples, row for
-row, and returns a RewardBatch or a [B] array of total rewards::
+row, and returns a RewardBatch (its ``terms`` are logged as ``reward/<name>/mean``
+and in per-sample rows) or a [B] array of total rewards::
 
     def my_reward(responses: Sequence[str], samples: Sequence[Sample]) -> RewardBatch | np.ndarray
 
 A recipe names it with ``reward.custom: "my_pkg.rewards:my_reward"``; the
 module must be importable where the reward workers run. An array is taken
-as the total reward (``r_acc`` = total, terms 0; ``format`` and ``valid``
+as the total reward (``r_acc`` = total, no terms; ``format`` and ``valid``
 are filled in by r2dist's parser so logs stay comparable). The result is
 checked: a wrong length or a non-finite reward is an error naming the
 function, because a NaN reward silently poisons every advantage in its group.
