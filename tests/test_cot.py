@@ -144,10 +144,10 @@ def test_rejects_wrong_answer_and_format():
     wrong[2, 0] += 0.5
     bad = format_response(template_cot(s, "full", 2), wrong, 2)
     assert reject(s, bad) == "final answer waypoint 3 x stated 12.50, target 12.00"
-    assert reject(s, format_response("x", s.future[:5], 2)) == (
-        "final answer has 5 waypoints, expected 6"
-    )
-    assert reject(s, template_cot(s, "full", 2)).startswith("not in the answer format")
+    # One grammar, the format reward's: 5 waypoints or no tags are not the strict answer.
+    five = reject(s, format_response("x", s.future[:5], 2))
+    assert five.startswith("not in the strict answer format") and "(x6, y6)" in five
+    assert reject(s, template_cot(s, "full", 2)).startswith("not in the strict answer format")
     no_avg = format_response(
         "1. Visual analysis\n2. Motion modeling\n3. Logical deductions\n"
         "4. Self-reflection validation",

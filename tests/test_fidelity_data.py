@@ -20,11 +20,11 @@ from hypothesis import strategies as st
 
 from r2dist.data.cot.template import template_cot
 from r2dist.data.cot.validate import check_answer, expected_sections, validate_cot_rules
-from r2dist.data.prompts import format_response, format_waypoints, parse_response, sft_response
+from r2dist.data.prompts import format_response, format_waypoints, sft_response
 from r2dist.data.schema import Sample
 from r2dist.data.synthetic.generate import generate_sample
 from r2dist.data.synthetic.scenarios import KINDS
-from r2dist.driving.answer import parse_answer
+from r2dist.driving.answer import parse_answer, strict_response
 from r2dist.driving.kinematics import bicycle_steering
 
 # ----------------------------------------------------------------------------- item 2
@@ -40,7 +40,7 @@ def test_cot_style_rebuilds_a_sample_chain_in_that_style():
         response = sft_response(s, style, 2)
         assert parse_answer(response, strict=True) is not None, style
         assert response.endswith(answer)
-        thinks[style] = parse_response(response)[0]
+        thinks[style] = strict_response(response)[0]
         if style not in ("full", "none"):
             assert thinks[style] == template_cot(s, style, 2)
             assert validate_cot_rules(s, response, 2, expected_sections(style)) == (True, "ok")
@@ -57,8 +57,8 @@ def test_cot_style_rebuilds_a_sample_chain_in_that_style():
 
 def test_cot_style_on_a_sample_without_chain_is_the_template():
     s = sample(cues=RED)
-    assert parse_response(sft_response(s, "full", 2))[0] == template_cot(s, "full", 2)
-    assert parse_response(sft_response(s, "no_reflection", 2))[0] == template_cot(
+    assert strict_response(sft_response(s, "full", 2))[0] == template_cot(s, "full", 2)
+    assert strict_response(sft_response(s, "no_reflection", 2))[0] == template_cot(
         s, "no_reflection", 2
     )
 
@@ -229,4 +229,7 @@ _PIECES = st.sampled_from(
 )
 def test_response_grammar_is_the_strict_reward_grammar(points, think, tail):
     text = f"<think>{''.join(think)}</think><answer>{', '.join(points)}</answer>{''.join(tail)}"
-    assert (parse_response(text) is not None) == (parse_answer(text, strict=True) is not None)
+    read = strict_response(text)
+    assert (read is not None) == (parse_answer(text, strict=True) is not None)
+    if read is not None:  # the reasoning the CoT builder keeps is the text between the tags
+        assert read[0] == "".join(think)

@@ -15,12 +15,12 @@ from r2dist.data.prompts import (
     fmt,
     format_response,
     format_waypoints,
-    parse_response,
     past_status_block,
     scene_hint_line,
     sft_response,
 )
 from r2dist.data.schema import EgoState, Sample
+from r2dist.driving.answer import strict_response
 
 FUTURE = np.array(
     [[2.6, -0.001], [5.2, 0.02], [7.8, 0.034], [10.4, 0.04], [13.0, 0.05], [15.6, 0.06]]
@@ -66,22 +66,22 @@ def test_format_waypoints_and_response():
         format_waypoints(np.zeros((6, 3)), 2)
 
 
-def test_parse_response_roundtrip_and_rejects():
-    think, pts = parse_response(format_response("a\nb", FUTURE, 2))
+def test_strict_response_roundtrip_and_rejects():
+    think, pts = strict_response(format_response("a\nb", FUTURE, 2))
     assert think == "a\nb"
     np.testing.assert_allclose(pts, np.round(FUTURE, 2) + 0.0)
-    assert parse_response(f"<answer>{ANSWER}</answer>") is None
-    assert parse_response(f"<think></think><answer>{ANSWER}, (1, x)</answer>") is None
-    assert parse_response(f"<think></think><answer>{ANSWER}</answer> trailing") is None
-    assert parse_response("<think></think><answer></answer>") is None
+    assert strict_response(f"<answer>{ANSWER}</answer>") is None
+    assert strict_response(f"<think></think><answer>{ANSWER}, (1, x)</answer>") is None
+    assert strict_response(f"<think></think><answer>{ANSWER}</answer> trailing") is None
+    assert strict_response("<think></think><answer></answer>") is None
 
 
-@given(st.lists(st.tuples(st.floats(-80, 80), st.floats(-80, 80)), min_size=1, max_size=8))
+@given(st.lists(st.tuples(st.floats(-80, 80), st.floats(-80, 80)), min_size=6, max_size=6))
 def test_waypoints_roundtrip_within_half_unit(points):
     traj = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     text = format_waypoints(traj, 2)
     assert "-0.00" not in text
-    _, parsed = parse_response(f"<think></think><answer>{text}</answer>")
+    _, parsed = strict_response(f"<think></think><answer>{text}</answer>")
     assert np.abs(parsed - traj).max() <= 0.005 + 1e-9
 
 
@@ -153,7 +153,7 @@ def test_sft_response_uses_own_cot_then_template():
         == f"<think>mine</think><answer>{ANSWER}</answer>"
     )
     assert sft_response(sample(), "none", 2) == f"<think></think><answer>{ANSWER}</answer>"
-    think, pts = parse_response(sft_response(sample(RED_LEFT), "full", 2))
+    think, pts = strict_response(sft_response(sample(RED_LEFT), "full", 2))
     assert think.startswith("1. Visual analysis")
     assert pts.shape == (6, 2)
     with pytest.raises(ValueError, match="cot_style"):

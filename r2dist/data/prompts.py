@@ -8,7 +8,6 @@ t = 0, x forward, y left; response ``<think>...</think><answer>(x1, y1), ..., (x
 from __future__ import annotations
 
 import math
-import re
 from typing import Any
 
 import numpy as np
@@ -34,16 +33,6 @@ PREDICTION_TASK = (
 _COMMANDS = {"left": "turn left", "right": "turn right", "straight": "go straight"}
 _CUE_NUMBERS = ("light_distance", "lead_gap", "lead_speed", "pedestrian_distance", "speed_limit")
 
-# The grammar of the strict reading in r2dist.driving.answer (the format reward), for
-# any number of points: plain decimals (no exponent), ASCII digits and blanks, each
-# tag once. A looser grammar here would let the CoT builder keep targets scoring format 0.
-_W = r"[ \t\n\r\f\v]*"
-_NUM = r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
-_POINT = rf"\({_W}({_NUM}){_W},{_W}({_NUM}){_W}\)"
-_RESPONSE_RE = re.compile(rf"{_W}<think>(.*?)</think>{_W}<answer>(.*?)</answer>{_W}", re.DOTALL)
-_ANSWER_RE = re.compile(rf"{_W}{_POINT}(?:{_W},{_W}{_POINT})*{_W}")
-_TAGS = (THINK_OPEN, THINK_CLOSE, ANSWER_OPEN, ANSWER_CLOSE)
-
 
 def fmt(value: float, decimals: int) -> str:
     """Fixed-point text with no negative zero ("-0.00" reads as a sign the model must learn)."""
@@ -60,24 +49,8 @@ def format_waypoints(traj: np.ndarray, decimals: int) -> str:
 
 
 def format_response(think: str, traj: np.ndarray, decimals: int) -> str:
-    return f"<think>{think}</think><answer>{format_waypoints(traj, decimals)}</answer>"
-
-
-def parse_response(text: str) -> tuple[str, np.ndarray] | None:
-    """(think, waypoints [N, 2]) when the whole text is in the response format, else None.
-
-    The format is the strict one of ``r2dist.driving.answer`` except for the count
-    (callers decide what N they accept) and its range and length limits.
-    """
-    m = _RESPONSE_RE.fullmatch(text)
-    if m is None or _ANSWER_RE.fullmatch(m.group(2)) is None:
-        return None
-    if any(tag in m.group(1) for tag in _TAGS):
-        return None
-    pts = np.asarray(re.findall(_POINT, m.group(2)), dtype=np.float64).reshape(-1, 2)
-    if not np.isfinite(pts).all():
-        return None
-    return m.group(1), pts
+    """The response text; ``r2dist.driving.answer`` is the one grammar that reads it back."""
+    return f"{THINK_OPEN}{think}{THINK_CLOSE}{ANSWER_OPEN}{format_waypoints(traj, decimals)}{ANSWER_CLOSE}"
 
 
 def cues(sample: Sample) -> dict[str, Any]:

@@ -149,6 +149,20 @@ def parse_answer(text: str, strict: bool) -> np.ndarray | None:
     return values.reshape(NUM_WAYPOINTS, 2) if _in_range(values) else None
 
 
+def strict_response(text: str) -> tuple[str, np.ndarray] | None:
+    """(reasoning, waypoints [6, 2]) of a response in the strict format, else None.
+
+    The CoT builder and its validator read their targets with this, so a kept SFT
+    target is exactly what the format reward scores 1.
+    """
+    pts = parse_answer(text, strict=True)
+    if pts is None:
+        return None
+    # The strict frame: blanks, <think>, reasoning, the only </think>, blanks, <answer>...
+    start = text.index(THINK_OPEN) + len(THINK_OPEN)
+    return text[start : text.index(THINK_CLOSE)], pts
+
+
 def parse_responses(texts: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Both readings of a batch in one pass.
 

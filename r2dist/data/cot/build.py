@@ -34,8 +34,9 @@ from r2dist.data.io import (
     iter_jsonl,
     load_dataset,
 )
-from r2dist.data.prompts import format_response, parse_response
+from r2dist.data.prompts import format_response
 from r2dist.data.schema import Sample
+from r2dist.driving.answer import strict_response
 from r2dist.durable import fsync_file
 
 REJECTED_FILE = "rejected.jsonl"
@@ -178,7 +179,7 @@ def _process(
     if not ok:
         sink.reject({"id": sample.id, "reason": reason, "response": response})
         return "rejected", reason
-    think = parse_response(response)[0].strip()  # type: ignore[index]  # checked above
+    think = strict_response(response)[0].strip()  # type: ignore[index]  # checked above
     sink.keep(dataclasses.replace(sample, cot=think), image, ext)
     return "kept", reason
 

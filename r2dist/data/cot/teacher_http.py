@@ -18,11 +18,11 @@ from r2dist.data.prompts import (
     command_line,
     format_response,
     format_waypoints,
-    parse_response,
     past_status_block,
     scene_hint_line,
 )
 from r2dist.data.schema import Sample
+from r2dist.driving.answer import strict_response
 
 HTTP_STYLES = ("full", "no_reflection", "no_structure")
 _THINK_RE = re.compile(r"<think>(.*?)</think>", re.DOTALL)
@@ -139,7 +139,7 @@ def as_response(reply: str, sample: Sample, decimals: int) -> str:
     is put in front of the true answer.
     """
     text = reply.strip()
-    if "<answer>" in text or parse_response(text) is not None:
+    if "<answer>" in text or strict_response(text) is not None:
         return text
     m = _THINK_RE.search(text)
     return format_response(m.group(1).strip() if m else text, sample.future, decimals)

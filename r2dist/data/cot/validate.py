@@ -49,9 +49,9 @@ from r2dist.data.cot.facts import (
     plan,
     scene,
 )
-from r2dist.data.prompts import fmt, parse_response
+from r2dist.data.prompts import fmt
 from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT, Sample
-from r2dist.driving.answer import parse_answer
+from r2dist.driving.answer import strict_response
 
 NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _NUM_RE = re.compile(NUM)
@@ -77,8 +77,8 @@ _RESTATED = re.compile(rf"final\s+trajectory\s+is\s+({_PAIR}(?:\s*,\s*{_PAIR})*)
 _T_MATCH = 0.051  # s: a printed time label (1 decimal) names the nearest history point
 _Expected = float | tuple[float, ...] | None  # a value, or the values that are right
 _STRICT = (
-    "not in the strict answer format of r2dist.driving.answer "
-    "(6 plain decimals within 1000 m, each tag once)"
+    "not in the strict answer format of r2dist.driving.answer: <think>...</think>"
+    "<answer>(x1, y1), ..., (x6, y6)</answer>, plain decimals within 1000 m, each tag once"
 )
 
 
@@ -98,7 +98,7 @@ def validate_cot_rules(
     reason = check_answer(sample, response, decimals)
     if reason:
         return False, reason
-    think = parse_response(response)[0]  # type: ignore[index]  # checked above
+    think = strict_response(response)[0]  # type: ignore[index]  # checked above
     facts = _facts(sample, think, expect_sections, decimals)
     for check in (
         lambda: _check_sections(think, expect_sections),
@@ -114,13 +114,10 @@ def validate_cot_rules(
 def check_answer(sample: Sample, response: str, decimals: int = 2) -> str:
     """ "" when the response is in the strict answer format with the target waypoints,
     else why not."""
-    parsed = parse_response(response)
+    parsed = strict_response(response)
     if parsed is None:
-        return "not in the answer format <think>...</think><answer>(x, y), ...</answer>"
-    reason = _check_points(sample, parsed[1], "final answer", tolerance(decimals), decimals)
-    if not reason and parse_answer(response, strict=True) is None:
         return _STRICT
-    return reason
+    return _check_points(sample, parsed[1], "final answer", tolerance(decimals), decimals)
 
 
 def _check_points(sample: Sample, pts: np.ndarray, what: str, tol: float, d: int) -> str:
