@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from r2dist.driving.vehicle import WHEELBASE
+
 
 @dataclass
 class DataConfig:
@@ -92,7 +94,7 @@ class RewardConfig:
     transform: str = "inv"  # inv: 1/(1+P) | exp: exp(-P) | neg: -P
     neg_floor: float = -100.0  # r_acc of an unparseable answer under "neg"
     steering: str = "heading"  # heading | bicycle
-    wheelbase: float = 2.588  # metres, for the bicycle steering and feasibility
+    wheelbase: float = WHEELBASE  # metres, for the bicycle steering and feasibility
     heading_eps: float = 0.05  # metres: shorter segments carry the previous heading
     # "module:function" of a user reward (see r2dist.rewards.loader); empty = built-in.
     custom: str = ""

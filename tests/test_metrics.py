@@ -232,3 +232,29 @@ def test_box_overlap_matches_shapely(a, b) -> None:
         return
     assert bool(boxes_overlap(np.array(a), np.array(b))) == pa.intersects(pb)
     assert bool(boxes_overlap(np.array(b), np.array(a))) == pa.intersects(pb)
+
+
+def test_the_ego_box_is_the_datasets_and_old_datasets_get_the_nuscenes_one() -> None:
+    from r2dist.driving.vehicle import NUSCENES_EGO, EgoBox, dataset_ego_box, ego_box
+
+    assert ego_box({}) == NUSCENES_EGO == (4.084, 1.85)  # written before the box was recorded
+    assert ego_box({"ego_box": [4.588, 1.9]}) == EgoBox(4.588, 1.9)
+    with pytest.raises(ValueError, match=r"meta.ego_box: expected \[length, width\]"):
+        ego_box({"ego_box": [4.5]})
+    with pytest.raises(ValueError, match="different ego boxes"):
+        dataset_ego_box([{}, {"ego_box": [4.588, 1.9]}])
+    # A box 1 m longer reaches an agent 1 m further ahead of waypoint 1 (x = 2).
+    traj = np.zeros((1, 6, 2))
+    traj[0, :, 0] = 2.0 * np.arange(1, 7)
+    ahead = AgentBoxes.from_samples([(((5.5, 0.0, 2.0, 1.0, 0.0),), (), (), (), (), ())])
+    assert not collision_flags(traj, ahead, EPS)[0, 0]  # nuScenes front at 4.042 < 4.5
+    assert collision_flags(traj, ahead, EPS, EgoBox(5.1, 1.85))[0, 0]  # front at 4.55
+
+
+def test_synthetic_and_nuscenes_samples_record_their_car() -> None:
+    from r2dist.data.synthetic.generate import generate_sample
+    from r2dist.data.synthetic.vehicle import EGO_LENGTH, EGO_WIDTH
+    from r2dist.driving.vehicle import ego_box
+
+    sample, _ = generate_sample(np.random.default_rng(0), 0, image_size=16)
+    assert ego_box(sample.meta) == (EGO_LENGTH, EGO_WIDTH) == (4.588, 1.9)

@@ -31,9 +31,10 @@ from nuscenes_fixture import (
 from r2dist.data.io import load_dataset
 from r2dist.data.nuscenes import TABLE_NAMES, NuScenesError, convert, load_tables
 from r2dist.data.nuscenes.convert import build_sample, scene_keyframes
-from r2dist.data.nuscenes.frames import EgoFrame, quat_to_matrix, wrap_angle
+from r2dist.data.nuscenes.frames import EgoFrame, quat_to_matrix
 from r2dist.data.nuscenes.splits import MINI_TRAIN, MINI_VAL, TRAINVAL_VAL, split_scene_names
 from r2dist.data.schema import Sample
+from r2dist.driving.kinematics import wrap_angle
 
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "convert_nuscenes.py"
 FIRST, LAST = 2, N_KEYFRAMES - 7  # keyframes with 3 history points and a 3 s future
@@ -182,6 +183,7 @@ def test_pedestrian_cue_and_labels(dataroot, converted):
     assert by_key[("scene-0103", 6)].meta["scenario"] == "stop"  # stops at t = 5 s
     s = by_key[("scene-0103", 2)]
     assert s.meta["source"] == "nuscenes" and s.meta["scene"] == "scene-0103" and s.cot is None
+    assert s.meta["ego_box"] == [4.084, 1.85]  # the car the collision metric boxes
 
 
 def test_inputs_use_no_future_keyframe(dataroot):

@@ -2,7 +2,7 @@
 
 Three checks per trajectory, each a violation if it fails at any step:
 
-- lateral acceleration v^2 |kappa| > mu g (side-slip; mu = 0.8, g = 9.81);
+- lateral acceleration v^2 |kappa| > mu g (side-slip; ``r2dist.driving.vehicle``);
 - turning radius 1 / |kappa| < L / sin(delta_max) (tighter than the car can
   steer); only where the vertex speed is at least ``min_speed``, because at
   a crawl 2-decimal waypoints are centimetres apart and their rounding alone
@@ -23,6 +23,7 @@ import numpy as np
 
 from r2dist.data.schema import WAYPOINT_DT
 from r2dist.driving import kinematics as kin
+from r2dist.driving.vehicle import DELTA_MAX, MU, G
 
 CHECKS = ("lateral_accel", "turning_radius", "jerk")
 
@@ -31,15 +32,14 @@ CHECKS = ("lateral_accel", "turning_radius", "jerk")
 class FeasibilityLimits:
     """Thresholds of the feasibility checks.
 
-    ``delta_max`` = 0.6 rad (34 degrees) is a typical passenger car's largest
-    front-wheel angle; with the nuScenes wheelbase 2.588 m it gives a minimum
-    turning radius of 2.588 / sin(0.6) = 4.58 m (the paper names delta_max
-    but gives no value).
+    ``delta_max`` (``r2dist.driving.vehicle.DELTA_MAX``, 0.6 rad) with the nuScenes
+    wheelbase 2.588 m gives a minimum turning radius of 2.588 / sin(0.6) = 4.58 m (the
+    paper names delta_max but gives no value).
     """
 
-    mu: float = 0.8
-    g: float = 9.81
-    delta_max: float = 0.6  # rad
+    mu: float = MU
+    g: float = G
+    delta_max: float = DELTA_MAX  # rad
     jerk_max: float = 2.5  # m/s^3
     min_speed: float = 1.0  # m/s; slower vertices skip the turning-radius check
 

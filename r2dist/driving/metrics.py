@@ -25,12 +25,11 @@ import numpy as np
 from r2dist.data.schema import NUM_WAYPOINTS
 from r2dist.driving.boxes import boxes_overlap
 from r2dist.driving.kinematics import headings
+from r2dist.driving.vehicle import NUSCENES_EGO, EgoBox
 
 PROTOCOLS = ("stp3", "uniad", "autodrive_r2")
 COLLISION_PROTOCOLS = ("stp3", "uniad")
 HORIZONS = (("1s", 2), ("2s", 4), ("3s", 6))  # (label, number of waypoints)
-EGO_LENGTH = 4.084  # metres, the nuScenes ego (Renault Zoe) as in ST-P3 / VAD
-EGO_WIDTH = 1.85
 
 AgentSteps = Sequence[Sequence[Sequence[float]]]  # one sample's agents: 6 lists of boxes
 
@@ -112,13 +111,11 @@ class AgentBoxes:
         )
 
 
-def ego_boxes(
-    traj: np.ndarray, eps: float, length: float = EGO_LENGTH, width: float = EGO_WIDTH
-) -> np.ndarray:
+def ego_boxes(traj: np.ndarray, eps: float, ego: EgoBox = NUSCENES_EGO) -> np.ndarray:
     """Ego boxes [B, 6, 5] centred on each waypoint, yawed along the segment ending there."""
     traj = np.asarray(traj, dtype=np.float64)
     yaw = headings(traj, eps)
-    size = np.broadcast_to([length, width], yaw.shape + (2,))
+    size = np.broadcast_to([ego.length, ego.width], yaw.shape + (2,))
     return np.concatenate([traj, size, yaw[..., None]], axis=-1)
 
 
@@ -126,8 +123,7 @@ def collision_flags(
     traj: np.ndarray,
     agents: AgentBoxes,
     eps: float,
-    length: float = EGO_LENGTH,
-    width: float = EGO_WIDTH,
+    ego: EgoBox = NUSCENES_EGO,
 ) -> np.ndarray:
     """Whether the ego box at step k overlaps any agent box of step k: bool [B, 6].
 
@@ -135,7 +131,7 @@ def collision_flags(
     """
     flags = np.zeros(np.shape(traj)[:2], dtype=bool)
     if agents.rows.size:
-        ego = ego_boxes(traj, eps, length, width)[agents.rows, agents.steps]
-        hit = boxes_overlap(ego, agents.boxes)
+        boxes = ego_boxes(traj, eps, ego)[agents.rows, agents.steps]
+        hit = boxes_overlap(boxes, agents.boxes)
         flags[agents.rows[hit], agents.steps[hit]] = True
     return flags

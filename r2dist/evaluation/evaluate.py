@@ -28,8 +28,6 @@ from r2dist.driving.answer import MAX_ABS, parse_responses
 from r2dist.driving.feasibility import CHECKS, FeasibilityLimits, violations
 from r2dist.driving.metrics import (
     COLLISION_PROTOCOLS,
-    EGO_LENGTH,
-    EGO_WIDTH,
     HORIZONS,
     AgentBoxes,
     check_protocols,
@@ -38,6 +36,7 @@ from r2dist.driving.metrics import (
     l2_by_protocol,
     l2_errors,
 )
+from r2dist.driving.vehicle import EgoBox, dataset_ego_box
 from r2dist.rewards.batch import SCORES, RewardBatch
 from r2dist.rewards.loader import targets_of
 from r2dist.rewards.physics import score_trajectories
@@ -132,8 +131,7 @@ def evaluate(
     drop_invalid_like_released: bool = False,
     *,
     exclude_gt_collisions: bool = False,
-    ego_length: float = EGO_LENGTH,
-    ego_width: float = EGO_WIDTH,
+    ego: EgoBox | None = None,
     limits: FeasibilityLimits = FeasibilityLimits(),  # noqa: B008 (frozen, immutable)
 ) -> EvalResult:
     """Evaluate ``predictions[i]`` against ``samples[i]``.
@@ -141,12 +139,15 @@ def evaluate(
     ``exclude_gt_collisions`` (ST-P3's option): a step where the ground-truth
     trajectory itself overlaps an agent does not count as a collision of the
     prediction; how many such steps there were is always reported.
+    ``ego``: the ego box of the collision check; by default the one the samples'
+    dataset records (``r2dist.driving.vehicle.ego_box``).
     """
     if not samples:
         raise ValueError("evaluate: no samples")
     if len(predictions) != len(samples):
         raise ValueError(f"evaluate: {len(predictions)} predictions for {len(samples)} samples")
     check_protocols(protocols)
+    ego = ego or dataset_ego_box([s.meta for s in samples])
     traj, valid, fmt = predictions_to_trajectories(predictions)
     targets, v0 = targets_of(samples)
     rewards = score_trajectories(traj, valid, fmt, targets, v0, reward_cfg)
@@ -155,8 +156,8 @@ def evaluate(
     errors = l2_errors(pred, targets)
     agents = AgentBoxes.from_samples([s.agents for s in samples])
     eps = reward_cfg.heading_eps
-    collide = collision_flags(pred, agents, eps, ego_length, ego_width)
-    gt_collide = collision_flags(targets, agents, eps, ego_length, ego_width)
+    collide = collision_flags(pred, agents, eps, ego)
+    gt_collide = collision_flags(targets, agents, eps, ego)
     if exclude_gt_collisions:
         collide &= ~gt_collide
     feasible = violations(pred, v0, reward_cfg.wheelbase, eps, limits)
@@ -177,8 +178,8 @@ def evaluate(
             "gt_collision_steps": int(gt_collide[valid].sum()),
             "drop_invalid_like_released": drop_invalid_like_released,
             "num_dropped": int(len(samples) - n_counted),
-            "ego_length": ego_length,
-            "ego_width": ego_width,
+            "ego_length": ego.length,
+            "ego_width": ego.width,
         },
     )
     per_sample = _per_sample(samples, rewards, errors, collide)

@@ -22,7 +22,8 @@ from matplotlib.patches import Polygon
 from r2dist.config import RewardConfig
 from r2dist.data.schema import Sample
 from r2dist.driving.boxes import box_corners
-from r2dist.driving.metrics import EGO_LENGTH, EGO_WIDTH, HORIZONS, PROTOCOLS, ego_boxes
+from r2dist.driving.metrics import HORIZONS, PROTOCOLS, ego_boxes
+from r2dist.driving.vehicle import ego_box
 from r2dist.evaluation.evaluate import EvalResult
 
 _COLUMNS = [f"l2_{h}" for h, _ in HORIZONS] + ["l2_avg"]
@@ -63,14 +64,15 @@ def plot_bev(
         alpha = 0.15 + 0.5 * (k + 1) / len(sample.agents)
         for box in step:
             ax.add_patch(_box_patch(np.asarray(box), fill=False, ec="tab:orange", alpha=alpha))
-    ax.add_patch(_box_patch(np.array([0, 0, EGO_LENGTH, EGO_WIDTH, 0.0]), fc="0.8", ec="0.3"))
+    ego = ego_box(sample.meta)
+    ax.add_patch(_box_patch(np.array([0, 0, ego.length, ego.width, 0.0]), fc="0.8", ec="0.3"))
     points = [gt]
     if prediction is not None and np.isfinite(prediction).all():
         pred = np.asarray(prediction, dtype=np.float64)
         path = np.vstack([[0.0, 0.0], pred])
         ax.plot(path[:, 1], path[:, 0], "s--", color="tab:blue", ms=4, lw=1.5, label="prediction")
         flags = list(collision) if collision is not None else [False] * len(pred)
-        for box, hit in zip(ego_boxes(pred[None], heading_eps)[0], flags, strict=True):
+        for box, hit in zip(ego_boxes(pred[None], heading_eps, ego)[0], flags, strict=True):
             color = "tab:red" if hit else "tab:blue"
             ax.add_patch(_box_patch(box, fill=False, ec=color, lw=1.0, alpha=0.8))
         points.append(path)

@@ -16,9 +16,9 @@ from shapely.geometry import Polygon
 
 from r2dist.data.prompts import cues
 from r2dist.data.schema import WAYPOINT_DT, Sample
+from r2dist.driving.vehicle import ego_box
 
 HORIZON_S = 3.0
-EGO_LENGTH, EGO_WIDTH = 4.084, 1.85  # docs/method.md §5 ego box
 MAX_ACCEL, MAX_BRAKE = 3.0, 6.0  # m/s^2 a passenger car can comfortably / safely do
 _SEG_EPS = 1e-3  # m: shorter segments carry the previous heading
 
@@ -139,7 +139,7 @@ def _agent_contacts(
 ) -> tuple[bool, float | None]:
     collides, closest = False, None
     for k, ((x, y), yaw) in enumerate(zip(pts, headings, strict=True)):
-        ego = _box(float(x), float(y), EGO_LENGTH, EGO_WIDTH, yaw)
+        ego = _box(float(x), float(y), *ego_box(sample.meta), yaw)
         for box in sample.agents[k]:
             dist = math.hypot(box[0] - x, box[1] - y)
             closest = dist if closest is None else min(closest, dist)

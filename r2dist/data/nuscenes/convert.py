@@ -31,6 +31,7 @@ from r2dist.data.nuscenes.tables import (
     scene_samples,
 )
 from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
+from r2dist.driving.vehicle import EGO_BOX_KEY, NUSCENES_EGO
 
 IMAGE_CHANNEL = "CAM_FRONT"
 POSE_CHANNELS = ("LIDAR_TOP", "CAM_FRONT")
@@ -199,6 +200,7 @@ def build_sample(
             "scene": scene,
             "sample_token": cur.sample_token,
             "cues": {"command": cues.command(future), **scene_cues},
+            EGO_BOX_KEY: list(NUSCENES_EGO),
         },
     )
 

@@ -13,6 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from r2dist.driving.kinematics import wrap_angle
+
 
 def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
     """Rotation matrix of a quaternion ``[w, x, y, z]`` (normalised first)."""
@@ -31,12 +33,6 @@ def yaw_of(rotation: np.ndarray) -> float:
     return math.atan2(rotation[1, 0], rotation[0, 0])
 
 
-def wrap_angle(a: float) -> float:
-    """``a`` wrapped to (-pi, pi]."""
-    w = math.remainder(a, 2 * math.pi)
-    return math.pi if w == -math.pi else w
-
-
 class EgoFrame:
     """The ego frame of one pose: maps global positions and rotations into it."""
 
@@ -51,4 +47,4 @@ class EgoFrame:
 
     def yaw(self, rotation: Sequence[float]) -> float:
         """A global orientation's yaw in this frame, in (-pi, pi]."""
-        return wrap_angle(yaw_of(self.inv @ quat_to_matrix(rotation)))
+        return float(wrap_angle(yaw_of(self.inv @ quat_to_matrix(rotation))))

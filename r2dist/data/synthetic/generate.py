@@ -20,8 +20,9 @@ from r2dist.data.synthetic.planner import find_lead, pedestrian_on_crosswalk
 from r2dist.data.synthetic.render import Camera, render
 from r2dist.data.synthetic.scenarios import BUILDERS, KINDS, accept
 from r2dist.data.synthetic.sim import Trace, simulate
-from r2dist.data.synthetic.vehicle import FRONT, State
+from r2dist.data.synthetic.vehicle import EGO_LENGTH, EGO_WIDTH, FRONT, State
 from r2dist.data.synthetic.world import CROSSWALK_HALF, Scene
+from r2dist.driving.vehicle import EGO_BOX_KEY
 
 GENERATOR_VERSION = 1  # bump when the output for a given seed changes
 HISTORY_TIMES = (-2.5, -2.0, -1.5, -1.0, -0.5, 0.0)
@@ -118,7 +119,12 @@ def to_sample(scene: Scene, trace: Trace, sample_id: str) -> Sample:
             x, y = frame.point(st.x, st.y)
             boxes.append((_r(x), _r(y), _r(spec.length), _r(spec.width), _r(frame.angle(spec.yaw))))
         agents.append(tuple(boxes))
-    meta = {"source": "synthetic", "scenario": scene.kind, "cues": cues(scene, trace)}
+    meta = {
+        "source": "synthetic",
+        "scenario": scene.kind,
+        "cues": cues(scene, trace),
+        EGO_BOX_KEY: [EGO_LENGTH, EGO_WIDTH],  # this world's car, for the collision metric
+    }
     return Sample(sample_id, f"images/{sample_id}.png", history, future, tuple(agents), None, meta)
 
 

@@ -12,11 +12,9 @@ from functools import cached_property
 
 import numpy as np
 
+from r2dist.driving.kinematics import wrap_angle
+
 SPACING = 0.5  # m between path vertices
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)
@@ -38,7 +36,7 @@ class Path:
         seg_heading = np.arctan2(seg[:, 1], seg[:, 0])
         heading = np.r_[seg_heading, seg_heading[-1]]
         curvature = np.zeros(len(xy))
-        dh = _wrap(np.diff(seg_heading))  # turn at interior vertices
+        dh = wrap_angle(np.diff(seg_heading))  # turn at interior vertices
         ds = 0.5 * (s[2:] - s[:-2])
         curvature[1:-1] = dh / ds
         return Path(xy=xy, s=s, heading=heading, curvature=curvature)

@@ -10,14 +10,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-WHEELBASE = 2.588  # m, as RewardConfig.wheelbase
+from r2dist.driving.vehicle import DELTA_MAX, MU, WHEELBASE, G
+
+# The synthetic world's car: the nuScenes wheelbase with round overhangs, so its box
+# (4.588 x 1.9 m) is a little larger than the nuScenes one (4.084 x 1.85 m, whose
+# wheelbase sits off-centre); the generator records it in every sample's meta.
 FRONT_OVERHANG = 0.95  # m ahead of the front axle
 REAR_OVERHANG = 1.05  # m behind the rear axle
 EGO_LENGTH = WHEELBASE + FRONT_OVERHANG + REAR_OVERHANG  # 4.588 m
 EGO_WIDTH = 1.9
 FRONT = WHEELBASE + FRONT_OVERHANG  # rear axle -> front bumper, m
-MU = 0.8
-G = 9.81
 
 
 @dataclass(frozen=True)
@@ -27,7 +29,7 @@ class Limits:
     max_accel: float = 3.0  # m/s^2
     max_decel: float = 6.0  # m/s^2 (positive number)
     max_jerk: float = 5.0  # m/s^3
-    max_steer: float = 0.6  # rad at the front wheels
+    max_steer: float = DELTA_MAX  # rad at the front wheels
     max_steer_rate: float = 0.6  # rad/s
     max_lat_accel: float = MU * G  # m/s^2: tyre friction
 
