@@ -156,6 +156,17 @@ def _hints_paper(light: str | None, pedestrian: bool, v: dict[str, float | None]
     return "Scene cues: " + "; ".join(parts) + "."
 
 
+def annotator_information(sample: Sample, decimals: int) -> str:
+    """What the CoT teacher and judge are told of the sample besides the image: the
+    command, the past status and the scene hints, in the paper's words."""
+    parts = (
+        command_line(sample, "paper"),
+        past_status_block(sample, decimals, "paper"),
+        scene_hint_line(sample, decimals, "paper"),
+    )
+    return "\n".join(p for p in parts if p)
+
+
 def build_prompt_text(
     sample: Sample, style: str = "paper", decimals: int = 2, scene_hints: bool = False
 ) -> str:

@@ -12,12 +12,7 @@ import re
 from typing import Any
 
 from r2dist.data.cot.http_client import ChatClient, EndpointError, image_part
-from r2dist.data.prompts import (
-    command_line,
-    format_waypoints,
-    past_status_block,
-    scene_hint_line,
-)
+from r2dist.data.prompts import annotator_information, format_waypoints
 from r2dist.data.schema import Sample
 
 JUDGE_PROMPT = """You are checking a chain of thought written for a driving trajectory planning task.
@@ -41,17 +36,8 @@ _JSON_RE = re.compile(r"\{.*\}", re.DOTALL)
 
 
 def judge_prompt(sample: Sample, response: str, decimals: int = 2) -> str:
-    information = "\n".join(
-        p
-        for p in (
-            command_line(sample, "paper"),
-            past_status_block(sample, decimals, "paper"),
-            scene_hint_line(sample, decimals, "paper"),
-        )
-        if p
-    )
     return JUDGE_PROMPT.format(
-        information=information,
+        information=annotator_information(sample, decimals),
         answer=format_waypoints(sample.future, decimals),
         response=response,
     )

@@ -15,11 +15,9 @@ from r2dist.data.cot.http_client import ChatClient, image_part
 from r2dist.data.prompts import (
     INSTRUCTION,
     PREDICTION_TASK,
-    command_line,
+    annotator_information,
     format_response,
     format_waypoints,
-    past_status_block,
-    scene_hint_line,
 )
 from r2dist.data.schema import Sample
 from r2dist.driving.answer import strict_response
@@ -94,15 +92,7 @@ def teacher_prompt(sample: Sample, decimals: int = 2, style: str = "full") -> st
     """The appendix prompt for ``sample``, with the output format of ``style``."""
     if style not in HTTP_STYLES:
         raise ValueError(f"the URL teacher writes styles {HTTP_STYLES}, not {style!r}")
-    information = "\n".join(
-        p
-        for p in (
-            command_line(sample, "paper"),
-            past_status_block(sample, decimals, "paper"),
-            scene_hint_line(sample, decimals, "paper"),
-        )
-        if p
-    )
+    information = annotator_information(sample, decimals)
     answer = format_waypoints(sample.future, decimals)
     filled = (
         _PREAMBLE.replace("{original_task}", INSTRUCTION)
