@@ -9,7 +9,7 @@ from r2dist.algo.aggregate import AGG_MODES, aggregate, count_normalizers
 from r2dist.algo.grpo_loss import check_algorithm_config, grpo_loss
 from r2dist.algo.kl import KL_ESTIMATORS, MAX_LOG_RATIO, kl_penalty
 from r2dist.algo.logprobs import entropy_from_logits, token_logprobs
-from r2dist.algo.registry import select
+from r2dist.algo.lookup import select
 from r2dist.algo.sft_loss import IGNORE_INDEX, sft_loss, sft_num_tokens
 
 __all__ = [

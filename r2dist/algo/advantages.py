@@ -7,7 +7,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from r2dist.algo.registry import select
+from r2dist.algo.lookup import select
 
 # centred rewards [B, G] (float64), eps -> advantages [B, G]
 StdMode = Callable[[Tensor, float], Tensor]

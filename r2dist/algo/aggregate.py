@@ -14,7 +14,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from r2dist.algo.registry import select
+from r2dist.algo.lookup import select
 
 # (masked per-token [N, L], bool mask [N, L], norm_length, num_seqs, num_tokens)
 AggMode = Callable[[Tensor, Tensor, int, int | None, int | None], Tensor]

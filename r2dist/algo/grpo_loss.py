@@ -8,7 +8,7 @@ from torch import Tensor
 from r2dist.algo.advantages import STD_MODES
 from r2dist.algo.aggregate import AGG_MODES, aggregate
 from r2dist.algo.kl import KL_ESTIMATORS, MAX_LOG_RATIO, kl_penalty
-from r2dist.algo.registry import select
+from r2dist.algo.lookup import select
 from r2dist.config import AlgorithmConfig
 
 

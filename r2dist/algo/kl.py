@@ -14,7 +14,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from r2dist.algo.registry import select
+from r2dist.algo.lookup import select
 
 # exp(20) ~ 4.9e8: finite in every float dtype the learner uses except float16.
 MAX_LOG_RATIO = 20.0

@@ -25,7 +25,7 @@ from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from r2dist.config import Config
 from r2dist.runtime.actors import LearnerActor
-from r2dist.runtime.calls import CallFailed, gather
+from r2dist.runtime.gather import CallFailed, gather
 from r2dist.sync.backends import transfer_backend, uses_handles
 from r2dist.sync.senders import SenderSpec
 

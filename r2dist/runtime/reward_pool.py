@@ -25,7 +25,7 @@ from r2dist.config import Config, RewardConfig
 from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.physics import accuracy_floor, term_names
 from r2dist.runtime.actors import RewardActor
-from r2dist.runtime.calls import RESTART_WAIT_S, gather, wait_alive
+from r2dist.runtime.gather import RESTART_WAIT_S, gather, wait_alive
 from r2dist.tracking import keys
 from r2dist.workers.distributed import shard
 

@@ -27,7 +27,7 @@ from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 from r2dist.config import Config
 from r2dist.rollout.base import Generation, SamplingParams
 from r2dist.runtime.actors import RolloutActor, StaleWeightsError
-from r2dist.runtime.calls import RESTART_WAIT_S, gather, gather_each, wait_alive
+from r2dist.runtime.gather import RESTART_WAIT_S, gather, gather_each, wait_alive
 from r2dist.runtime.learner_group import WeightsHandle
 from r2dist.runtime.placement import rollout_gpus
 from r2dist.workers.distributed import shard

@@ -12,7 +12,7 @@ the GPU: its weights, an activation/CUDA-graph reserve, and the rest as KV cache
 Estimates, not measurements: the per-layer activation term is the 34·T·H bytes
 of Korthikanti et al. (2022) for bf16 with flash attention; the vLLM reserve
 and the fixed CUDA/NCCL overhead are round figures. ``python -m
-r2dist.rollout.memory_budget`` prints the documented layouts.
+r2dist.gpu_memory_estimate`` prints the documented layouts.
 """
 
 from __future__ import annotations

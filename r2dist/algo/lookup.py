@@ -1,4 +1,4 @@
-"""Name -> function tables, so a recipe string picks the math."""
+"""Look a recipe string up in a name -> function table (the KL estimator, the loss aggregation, ...)."""
 
 from __future__ import annotations
 

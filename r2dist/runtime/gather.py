@@ -1,4 +1,4 @@
-"""Waiting on several actor calls at once."""
+"""Gathering the results of several Ray actor calls, and waiting for a restarting actor."""
 
 from __future__ import annotations
 
