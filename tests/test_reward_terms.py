@@ -111,3 +111,17 @@ def test_a_term_name_that_clashes_with_a_score_is_refused() -> None:
         RewardBatch(one, one, one, np.ones(1, dtype=bool), {"total": one})
     with pytest.raises(ValueError, match="expected a new identifier"):
         term("pos", 1.0)(lambda k: k.v)
+
+
+def test_a_floor_chunk_joins_scored_chunks_and_keeps_their_terms() -> None:
+    from r2dist.rewards import RewardBatch
+    from r2dist.runtime.reward_pool import floor_batch
+
+    scored = load_reward_fn(RewardConfig())([format_response("x", PRED, 2)], [_sample(0)])
+    both = RewardBatch.concat([scored, floor_batch(2, RewardConfig())])
+    assert list(both.terms) == ["pos", "ste", "vel", "tem", "penalty"]
+    assert both.valid.tolist() == [True, False, False]
+    assert both.means()["pos"] == scored.terms["pos"][0]  # floor rows are invalid: not counted
+    custom = RewardBatch.from_totals(np.ones(1), np.ones(1), np.ones(1, dtype=bool))
+    with pytest.raises(ValueError, match="a batch with valid rows lacks"):
+        RewardBatch.concat([scored, custom])
