@@ -29,7 +29,7 @@ from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.driving import kinematics as kin
 from r2dist.driving.answer import parse_responses
 from r2dist.rewards.batch import RewardBatch
-from r2dist.rewards.terms import TERMS, Kinematics, weights_of
+from r2dist.rewards.terms import PENALTY, TERMS, Kinematics, weights_of
 
 TRANSFORMS = ("inv", "exp", "neg")
 STEERINGS = ("heading", "bicycle")
@@ -86,7 +86,7 @@ def penalty(terms: dict[str, np.ndarray], cfg: RewardConfig) -> np.ndarray:
 
 def term_names(cfg: RewardConfig) -> tuple[str, ...]:
     """The names in ``RewardBatch.terms`` of the built-in reward (none for ``reward.custom``)."""
-    return () if cfg.custom else (*TERMS, "penalty")
+    return () if cfg.custom else (*TERMS, PENALTY)
 
 
 def accuracy_floor(cfg: RewardConfig) -> float:
@@ -133,7 +133,7 @@ def score_trajectories(
     r_acc = np.where(valid, transform(p, cfg), accuracy_floor(cfg))
     fmt = (np.asarray(fmt, dtype=bool).reshape(-1) & valid).astype(np.float64)
     reward = r_acc + fmt if cfg.use_format else r_acc.copy()
-    terms["penalty"] = p
+    terms[PENALTY] = p
     return RewardBatch(
         reward, fmt, r_acc, valid, {k: np.where(valid, v, 0.0) for k, v in terms.items()}
     )

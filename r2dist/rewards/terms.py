@@ -44,14 +44,17 @@ class Term:
 
 
 TERMS: dict[str, Term] = {}  # in registration order, which is the order the penalty sums in
+PENALTY = "penalty"  # the weighted sum, logged beside the terms
 
 
 def term(name: str, weight: float) -> Callable[[TermFn], TermFn]:
     """Register ``fn`` as the accuracy term ``name`` with default weight ``weight``."""
 
     def register(fn: TermFn) -> TermFn:
-        if not name.isidentifier() or name in TERMS:
-            raise ValueError(f"reward term {name!r}: expected a new identifier")
+        if not name.isidentifier() or name in TERMS or name == PENALTY:
+            raise ValueError(
+                f"reward term {name!r}: expected a new identifier other than {PENALTY!r}"
+            )
         TERMS[name] = Term(fn, weight)
         return fn
 
