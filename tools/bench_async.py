@@ -127,7 +127,7 @@ def learning(out: Path, model: Path, threads: int) -> dict:
     if a.keys() != b.keys():
         raise RuntimeError("the two runs were evaluated on different scenes")
     ids = sorted(a)
-    reward = [b[i]["reward"] - a[i]["reward"] for i in ids]
+    reward = [b[i]["total"] - a[i]["total"] for i in ids]
     both = [i for i in ids if a[i]["valid"] and b[i]["valid"]]
     l2 = [mean_l2(b[i]) - mean_l2(a[i]) for i in both]
     return {
