@@ -169,6 +169,9 @@ class EvalConfig:
     """Held-out evaluation before and after each stage."""
 
     enabled: bool = True
+    # Evaluate the start model too (a sweep's GRPO variants share one SFT model, whose
+    # evaluation its own run has already written, so they turn this off).
+    base: bool = True
     # 0 = the whole eval split; N > 0 = a random subset of N drawn with subset_seed
     # (size and seed go into metrics.json).
     num_samples: int = 0

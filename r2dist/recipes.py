@@ -44,14 +44,18 @@ def recipe_dirs() -> list[Path]:
     return [*extra, Path(r2dist.__file__).resolve().parent.parent / "recipes"]
 
 
+SWEEPS_DIR = "sweeps"  # recipes/sweeps/ holds sweep files (r2dist.sweep), not recipes
+
+
 def available_recipes() -> list[str]:
     """Names (relative paths without suffix, searched recursively) of every findable recipe."""
     names = set()
     for root in recipe_dirs():
         if root.is_dir():
             for path in root.rglob("*"):
-                if path.suffix in _SUFFIXES and path.is_file():
-                    names.add(path.relative_to(root).with_suffix("").as_posix())
+                rel = path.relative_to(root)
+                if path.suffix in _SUFFIXES and path.is_file() and rel.parts[0] != SWEEPS_DIR:
+                    names.add(rel.with_suffix("").as_posix())
     return sorted(names)
 
 

@@ -19,6 +19,7 @@ import r2dist
 from r2dist import launch
 from r2dist.config import Config
 from r2dist.recipes import (
+    SWEEPS_DIR,
     RecipeError,
     absolute_paths,
     available_recipes,
@@ -29,7 +30,9 @@ from r2dist.recipes import (
 from r2dist.validate import RANGES, choices
 
 RECIPES = Path(r2dist.__file__).resolve().parent.parent / "recipes"
-ALL_YAML = sorted(p for p in RECIPES.rglob("*") if p.suffix in (".yaml", ".yml"))
+ALL_YAML = sorted(  # recipes/sweeps/ holds sweep files (tests/test_sweep.py), not recipes
+    p for p in RECIPES.rglob("*") if p.suffix in (".yaml", ".yml") and p.parent.name != SWEEPS_DIR
+)
 
 
 def _write(path: Path, text: str) -> Path:

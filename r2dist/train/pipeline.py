@@ -78,12 +78,14 @@ def begin(cfg: Config, out: Path, start: Start) -> RunProgress:
 
 
 def _enabled(cfg: Config, phase: str) -> bool:
+    if phase == "eval_base":
+        return cfg.eval.enabled and cfg.eval.base
     return cfg.eval.enabled or not phase.startswith("eval_")
 
 
 def run_phases(ctx: RunContext, start: Start, init_model: ModelSource) -> None:
     cfg = ctx.cfg
-    if cfg.eval.enabled and not ctx.progress.is_done("eval_base"):
+    if _enabled(cfg, "eval_base") and not ctx.progress.is_done("eval_base"):
         ctx.progress.record_eval("base", evaluate_policy(ctx, ctx.runtime.rollout(init_model()), "base", 0))
     previous: Path | None = None  # the last stage's export: the next stage starts there
     for stage in cfg.stages:

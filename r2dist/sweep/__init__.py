@@ -1,0 +1,1 @@
+"""Sweeps: many r2dist runs on Ray Tune, compared on the same held-out scenes (docs/ablations.md)."""

@@ -1,0 +1,59 @@
+"""``python -m r2dist.sweep SWEEP.yaml [--out DIR] [--max-concurrent N] [--dry-run]``.
+
+Runs the sweep's shared stages, then its variants, as Ray Tune trials (on the
+cluster ``RAY_ADDRESS`` names, else a local one), then writes the report
+(``report.json``, ``report.md``, one plot per group) into the output directory.
+Run the same command again to resume: finished trials are kept, unfinished
+ones continue from their checkpoints. ``--dry-run`` resolves and checks every
+run's config and prints the runs; it writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from r2dist.sweep.spec import SweepError, load_sweep
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m r2dist.sweep", description=__doc__.split("\n")[0])
+    parser.add_argument("sweep", type=Path, help="a sweep YAML file (recipes/sweeps/)")
+    parser.add_argument("--out", type=Path, default=None, help="default: outputs/sweeps/<name>")
+    parser.add_argument("--max-concurrent", type=int, default=1, help="trials at once")
+    parser.add_argument("--cpus-per-trial", type=float, default=2.0)
+    parser.add_argument("--dry-run", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        name = load_sweep(args.sweep, ".").name
+        out = (args.out or Path("outputs/sweeps") / name).resolve()
+        sweep = load_sweep(args.sweep, out)
+        configs = sweep.configs()
+    except SweepError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        for run in (*sweep.shared_runs, *sweep.variant_runs):
+            cfg = configs[run.key]
+            print(f"{run.key}: recipe={run.recipe} stages={cfg.stages} {' '.join(run.overrides)}")
+        print(f"{len(configs)} runs; baseline {sweep.baseline}; output {out}")
+        return 0
+    from r2dist.sweep.report import write_report
+    from r2dist.sweep.runner import SweepRunError, run_sweep
+
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        run_sweep(sweep, out, args.max_concurrent, args.cpus_per_trial)
+    except SweepRunError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    report = write_report(sweep, out)
+    print((out / "report.md").read_text())
+    print(f"report: {out / 'report.md'} ({len(report['variants'])} variants, plots: {len(report['plots'])})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,181 @@
+"""The sweep's report: every variant's held-out figures and its paired difference to the
+baseline, beside the paper's, as JSON, a Markdown table and one plot per group.
+
+Pairing: the same held-out scenes and seed. The reward difference is over every
+scene; the L2 difference (per-scene mean of the ``stp3`` errors at 0.5..3 s)
+over the scenes both runs answer validly. Standard errors are those of the mean
+of the per-scene differences, pooled over seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from r2dist.sweep.spec import Sweep
+
+PROTOCOL = "stp3"
+FIGURES = ("l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg")
+
+
+def last_stage(run_dir: Path) -> str:
+    """The last stage a run evaluated (its summary lists base and each stage)."""
+    stages = json.loads((run_dir / "summary.json").read_text())["stages"]
+    trained = [s for s in ("sft", "grpo") if s in stages]
+    return trained[-1] if trained else "base"
+
+
+def run_figures(run_dir: Path) -> tuple[dict[str, Any], dict[str, dict]]:
+    """(figures, per-scene rows) of a run's last evaluation."""
+    stage = last_stage(run_dir)
+    metrics = json.loads((run_dir / "summary.json").read_text())["stages"][stage]
+    block = metrics[PROTOCOL]
+    figures = {k: block.get(k) for k in FIGURES}
+    figures.update(reward=metrics["reward"]["total"], valid_rate=metrics["valid_rate"], stage=stage)
+    rows_path = run_dir / "eval" / stage / "per_sample.jsonl"
+    rows = {r["id"]: r for r in map(json.loads, rows_path.read_text().splitlines())}
+    return figures, rows
+
+
+def mean_se(values: Sequence[float]) -> dict[str, float | int | None]:
+    n = len(values)
+    return {
+        "mean": statistics.fmean(values) if n else None,
+        "se": statistics.stdev(values) / math.sqrt(n) if n > 1 else None,
+        "n": n,
+    }
+
+
+def paired(rows: dict[str, dict], base: dict[str, dict]) -> tuple[list[float], list[float]]:
+    """Per-scene (reward, mean L2) differences to the baseline's rows."""
+    if rows.keys() != base.keys():
+        raise ValueError("the runs were evaluated on different scenes")
+    reward = [rows[i]["total"] - base[i]["total"] for i in rows]
+    both = [i for i in rows if rows[i]["valid"] and base[i]["valid"]]
+    l2 = [statistics.fmean(rows[i]["l2"]) - statistics.fmean(base[i]["l2"]) for i in both]
+    return reward, l2
+
+
+def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
+    """Figures per variant (mean over seeds, and the seed spread) with paired differences."""
+    report: dict[str, Any] = {"sweep": sweep.name, "baseline": sweep.baseline, "seeds": sweep.seeds}
+    variants = {}
+    for name, variant in sweep.variants.items():
+        per_seed, d_reward, d_l2 = [], [], []
+        for seed in sweep.seeds:
+            figures, rows = run_figures(Path(sweep.run_of(name, seed).output_dir))
+            _, base_rows = run_figures(Path(sweep.run_of(sweep.baseline, seed).output_dir))
+            r, l2 = paired(rows, base_rows)
+            per_seed.append(figures)
+            d_reward += r
+            d_l2 += l2
+        variants[name] = {
+            "group": variant.group,
+            "paper_l2": variant.paper_l2,
+            "figures": _over_seeds(per_seed),
+            "per_seed": per_seed,
+            "vs_baseline": {"reward": mean_se(d_reward), "l2_m": mean_se(d_l2)},
+        }
+    report["variants"] = variants
+    _agreement(report, sweep)
+    return report
+
+
+def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key in (*FIGURES, "reward", "valid_rate"):
+        values = [f[key] for f in per_seed if f[key] is not None]
+        out[key] = statistics.fmean(values) if values else None
+        if len(values) > 1:
+            out[f"{key}_seed_std"] = statistics.stdev(values)
+    return out
+
+
+def _agreement(report: dict[str, Any], sweep: Sweep) -> None:
+    """Whether each variant moves L2 the way the paper's table does (vs the same baseline)."""
+    base = report["variants"][sweep.baseline]["paper_l2"]
+    for name, v in report["variants"].items():
+        ours = v["vs_baseline"]["l2_m"]["mean"]
+        if name == sweep.baseline or base is None or v["paper_l2"] is None or ours is None:
+            v["paper_direction"] = v["agrees"] = None
+            continue
+        theirs = v["paper_l2"] - base
+        v["paper_direction"] = _arrow(theirs)
+        v["agrees"] = (theirs == 0 and abs(ours) < 1e-9) or (theirs * ours > 0)
+
+
+def _arrow(delta: float) -> str:
+    return "↑" if delta > 0 else "↓" if delta < 0 else "="
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The table: figures, paired differences (L2 ↑ is worse), the paper's L2 and direction."""
+    head = (
+        "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | reward | "
+        "Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 | paper | agrees |"
+    )
+    lines = [head, "|" + "---|" * 14]
+    for name, v in report["variants"].items():
+        f, d = v["figures"], v["vs_baseline"]
+        ours = d["l2_m"]["mean"]
+        cells = [
+            name, v["group"], *(_num(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+            _num(f["collision_avg"], ".2f"), _num(f["reward"]),
+            _pm(d["reward"]), _pm(d["l2_m"]),
+            "" if name == report["baseline"] or ours is None else _arrow(ours),
+            _num(v["paper_l2"], ".2f"), v["paper_direction"] or "",
+            {True: "yes", False: "no", None: ""}[v["agrees"]],
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _num(value: float | None, spec: str = ".3f") -> str:
+    return "–" if value is None else format(value, spec)
+
+
+def _pm(stat: dict) -> str:
+    if stat["mean"] is None:
+        return "–"
+    se = "" if stat["se"] is None else f" ± {stat['se']:.3f}"
+    return f"{stat['mean']:+.3f}{se}"
+
+
+def plots(report: dict[str, Any], out: Path) -> list[Path]:
+    """One figure per group: each variant's paired L2 difference with its error bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[str]] = {}
+    for name, v in report["variants"].items():
+        if v["group"] and name != report["baseline"]:
+            groups.setdefault(v["group"], []).append(name)
+    written = []
+    for group, names in groups.items():
+        stats = [report["variants"][n]["vs_baseline"]["l2_m"] for n in names]
+        fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(names), 3.2))
+        ax.bar(names, [s["mean"] or 0.0 for s in stats], yerr=[s["se"] or 0.0 for s in stats], capsize=4)
+        ax.axhline(0.0, color="black", linewidth=0.8)
+        ax.set_ylabel(f"Δ L2 vs {report['baseline']} (m)")
+        ax.set_title(group)
+        ax.tick_params(axis="x", rotation=30)
+        fig.tight_layout()
+        path = out / f"ablation_{group}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_report(sweep: Sweep, out: Path) -> dict[str, Any]:
+    report = build_report(sweep, out)
+    (out / "report.json").write_text(json.dumps(report, indent=1))
+    (out / "report.md").write_text(markdown(report))
+    report["plots"] = [str(p) for p in plots(report, out)]
+    return report

@@ -1,0 +1,91 @@
+"""Runs a sweep's r2dist runs as Ray Tune trials: the shared stages first, then the variants.
+
+Ray Tune schedules the trials (``max_concurrent_trials``, each with the CPUs and
+GPUs its recipe asks for), records them in ``OUT/tune/<phase>``, and on a
+second call restores that experiment: finished trials are not run again, and
+unfinished or failed ones start again, where the r2dist run inside continues
+from its own checkpoints (``resume=auto``). A trial is the whole pipeline of
+one config (``r2dist.train.pipeline.run``) in the Tune worker process.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import ray
+from ray import tune
+
+from r2dist.config import Config
+from r2dist.sweep.spec import Run, Sweep
+
+log = logging.getLogger(__name__)
+
+
+class SweepRunError(RuntimeError):
+    """Some trials failed; the message names them and where their errors are."""
+
+
+def trial_resources(cfg: Config) -> dict[str, float]:
+    """What one trial reserves: a local run takes the CPUs its threads use; a Ray run
+    places its own actors, so its trial holds one CPU for the driver."""
+    if cfg.runtime == "ray":
+        return {"cpu": 1}
+    gpus = cfg.ray.num_gpus_per_learner if cfg.rollout.engine == "vllm" else 0
+    return {"cpu": 1, **({"gpu": gpus} if gpus else {})}
+
+
+def run_trial(config: dict) -> None:
+    """Tune's trainable: one r2dist run, reported once when it ends."""
+    from r2dist.recipes import load_config
+    from r2dist.train.pipeline import run
+
+    spec = config["run"]
+    summary = run(load_config(spec["recipe"], list(spec["overrides"])))
+    tune.report({"stages_evaluated": len(summary["stages"])})
+
+
+def run_sweep(sweep: Sweep, out: Path, max_concurrent: int, cpus_per_trial: float) -> None:
+    """Run every shared stage, then every variant; raise naming the trials that failed."""
+    configs = sweep.configs()
+    owns_ray = not ray.is_initialized()
+    if owns_ray:
+        ray.init(address=None, include_dashboard=False)
+    try:
+        for phase, runs in (("shared", sweep.shared_runs), ("variants", sweep.variant_runs)):
+            if runs:
+                _run_phase(phase, runs, configs, out / "tune", max_concurrent, cpus_per_trial)
+    finally:
+        if owns_ray:
+            ray.shutdown()
+
+
+def _run_phase(
+    phase: str,
+    runs: Sequence[Run],
+    configs: dict[str, Config],
+    storage: Path,
+    max_concurrent: int,
+    cpus_per_trial: float,
+) -> None:
+    resources = trial_resources(configs[runs[0].key])
+    resources["cpu"] = max(resources["cpu"], cpus_per_trial)
+    trainable = tune.with_resources(run_trial, resources)
+    path = storage / phase
+    if tune.Tuner.can_restore(str(path)):
+        log.info("sweep: restoring %s (finished trials are kept)", path)
+        tuner = tune.Tuner.restore(str(path), trainable, resume_unfinished=True, resume_errored=True)
+    else:
+        params = [{"key": r.key, "recipe": r.recipe, "overrides": list(r.overrides)} for r in runs]
+        tuner = tune.Tuner(
+            trainable,
+            param_space={"run": tune.grid_search(params)},
+            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent),
+            run_config=tune.RunConfig(name=phase, storage_path=str(storage), verbose=0),
+        )
+    results = tuner.fit()
+    failed = [r for r in results if r.error is not None]
+    if failed:
+        names = ", ".join(f"{r.config['run']['key']} ({r.path})" for r in failed)
+        raise SweepRunError(f"sweep phase '{phase}': {len(failed)} trial(s) failed: {names}")

@@ -1,0 +1,172 @@
+"""A sweep file: a base recipe, stages trained once and shared, and variants as overrides.
+
+    name: paper_small
+    recipe: local                      # default recipe of every entry
+    overrides: [data.synthetic_eval=1000]   # added to every run
+    seeds: [0]                         # every shared stage and variant runs once per seed
+    baseline: sft_grpo                 # what the report pairs every variant with
+    shared:                            # trained once per seed, reused by the variants
+      sft: {overrides: [stages=[sft]]}
+    variants:
+      sft_only: {shared: sft}          # the shared run's own evaluation
+      grpo_from_base: {overrides: [stages=[grpo]]}
+      sft_grpo: {from: sft}            # stages=[grpo] from the shared run's SFT model
+      no_pos: {from: sft, overrides: [reward.weights.pos=0], group: rewards, paper_l2: 0.53}
+
+A variant with ``from`` starts GRPO from that shared run's exported SFT model
+(its KL reference too); its own overrides come last, so ``stages=[sft]`` there
+continues SFT instead. Every run of a seed uses the same held-out scenes, the
+recipe's evaluation split. ``group`` and ``paper_l2`` are for the report only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from r2dist.config import Config
+from r2dist.recipes import load_config
+
+SPEC_KEYS = {"name", "recipe", "overrides", "seeds", "baseline", "shared", "variants", "paper"}
+SHARED_KEYS = {"recipe", "overrides"}
+VARIANT_KEYS = {"recipe", "overrides", "from", "shared", "group", "paper_l2"}
+
+
+class SweepError(ValueError):
+    """A malformed sweep file: the message names the file and the entry."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One r2dist run of the sweep: a shared stage or a variant, for one seed."""
+
+    kind: str  # "shared" | "variant"
+    name: str
+    seed: int
+    recipe: str
+    overrides: tuple[str, ...]
+    output_dir: str
+
+    @property
+    def key(self) -> str:
+        return f"{self.kind}/{self.name}/seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    group: str
+    paper_l2: float | None
+    shared: str | None  # reported from this shared run (it trains nothing of its own)
+
+
+@dataclass
+class Sweep:
+    name: str
+    path: Path
+    seeds: list[int]
+    baseline: str
+    shared_runs: list[Run] = field(default_factory=list)
+    variant_runs: list[Run] = field(default_factory=list)
+    variants: dict[str, Variant] = field(default_factory=dict)
+    paper: dict[str, Any] = field(default_factory=dict)  # the paper's baseline figures
+
+    def run_of(self, variant: str, seed: int) -> Run:
+        """The run whose last evaluation stands for ``variant`` at ``seed``."""
+        v = self.variants[variant]
+        runs = self.shared_runs if v.shared else self.variant_runs
+        name = v.shared or variant
+        return next(r for r in runs if r.name == name and r.seed == seed)
+
+    def configs(self) -> dict[str, Config]:
+        """Every run's resolved, validated config (what --dry-run checks)."""
+        out = {}
+        for run in (*self.shared_runs, *self.variant_runs):
+            try:
+                out[run.key] = load_config(run.recipe, list(run.overrides))
+            except ValueError as exc:
+                raise SweepError(f"{self.path}: {run.key}: {exc}") from None
+        return out
+
+
+def load_sweep(path: str | Path, out: str | Path) -> Sweep:
+    """Parse ``path``; runs write under ``out`` (shared/<name>/seed<k>, trials/<name>/seed<k>)."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise SweepError(f"{path}: cannot read the sweep file ({exc})") from None
+    if not isinstance(raw, Mapping):
+        raise SweepError(f"{path}: a sweep file is a mapping with keys {sorted(SPEC_KEYS)}")
+    _known(raw, SPEC_KEYS, str(path))
+    for key in ("name", "recipe", "baseline", "variants"):
+        if key not in raw:
+            raise SweepError(f"{path}: missing key '{key}'")
+    out = Path(out).resolve()
+    common = _overrides(raw.get("overrides", []), f"{path}: overrides")
+    seeds = raw.get("seeds", [0])
+    if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds)):
+        raise SweepError(f"{path}: seeds must be a non-empty list of integers; got {seeds!r}")
+    shared = raw.get("shared") or {}
+    sweep = Sweep(str(raw["name"]), path, seeds, str(raw["baseline"]), paper=dict(raw.get("paper") or {}))
+    for name, entry in shared.items():
+        where = f"{path}: shared.{name}"
+        entry = _entry(entry, SHARED_KEYS, where)
+        for seed in seeds:
+            sweep.shared_runs.append(
+                _run("shared", name, seed, entry.get("recipe", raw["recipe"]), common,
+                     _overrides(entry.get("overrides", []), where), out)
+            )  # fmt: skip
+    for name, entry in raw["variants"].items():
+        where = f"{path}: variants.{name}"
+        entry = _entry(entry, VARIANT_KEYS, where)
+        for ref in ("from", "shared"):
+            if ref in entry and entry[ref] not in shared:
+                raise SweepError(f"{where}: {ref} '{entry[ref]}' is not a shared stage ({sorted(shared)})")
+        paper_l2 = entry.get("paper_l2")
+        sweep.variants[name] = Variant(name, str(entry.get("group", "")), paper_l2, entry.get("shared"))
+        if "shared" in entry:
+            continue
+        start = []
+        if "from" in entry:
+            model = out / "shared" / entry["from"] / "seed{seed}" / "models" / "sft"
+            start = ["stages=[grpo]", f"model.name_or_path={model}"]
+        for seed in seeds:
+            own = [s.format(seed=seed) for s in start] + _overrides(entry.get("overrides", []), where)
+            sweep.variant_runs.append(
+                _run("variant", name, seed, entry.get("recipe", raw["recipe"]), common, own, out)
+            )
+    if sweep.baseline not in sweep.variants:
+        raise SweepError(f"{path}: baseline '{sweep.baseline}' is not a variant ({sorted(sweep.variants)})")
+    return sweep
+
+
+def _run(kind: str, name: str, seed: int, recipe: str, common: list[str], own: list[str], out: Path) -> Run:
+    folder = out / ("shared" if kind == "shared" else "trials") / name / f"seed{seed}"
+    overrides = (*common, f"seed={seed}", *own, f"output_dir={folder}")
+    return Run(kind, name, seed, str(recipe), overrides, str(folder))
+
+
+def _entry(entry: Any, keys: set[str], where: str) -> dict[str, Any]:
+    if entry is None:
+        return {}
+    if not isinstance(entry, Mapping):
+        raise SweepError(f"{where}: a mapping with keys {sorted(keys)}; got {entry!r}")
+    _known(entry, keys, where)
+    return dict(entry)
+
+
+def _known(mapping: Mapping, keys: set[str], where: str) -> None:
+    unknown = sorted(set(mapping) - keys)
+    if unknown:
+        raise SweepError(f"{where}: unknown key(s) {unknown}; known: {sorted(keys)}")
+
+
+def _overrides(value: Any, where: str) -> list[str]:
+    if not isinstance(value, Sequence) or isinstance(value, str) or not all(isinstance(v, str) and "=" in v for v in value):
+        raise SweepError(f"{where}: overrides are a list of key=value strings; got {value!r}")
+    return list(value)

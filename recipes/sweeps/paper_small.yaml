@@ -1,0 +1,42 @@
+# The paper's ablations at the local scale (tiny model, synthetic scenes, 2 CPU cores):
+#   python -m r2dist.sweep recipes/sweeps/paper_small.yaml
+# Every variant is evaluated on the same 1,000 held-out synthetic scenes and paired with
+# sft_grpo (the local recipe: SFT 600 steps, then GRPO 100 steps with G = 8).
+# Not yet run end to end: its wall time on this machine is still to be measured.
+name: paper_small
+recipe: local
+overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false]
+seeds: [0]
+baseline: sft_grpo
+paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m)}
+shared:
+  sft: {overrides: ["stages=[sft]"]}
+  sft_no_structure: {overrides: ["stages=[sft]", data.cot_style=no_structure]}
+  sft_no_reflection: {overrides: ["stages=[sft]", data.cot_style=no_reflection]}
+variants:
+  # training stages
+  sft_only: {shared: sft, group: stages, paper_l2: 0.27}
+  grpo_from_base: {overrides: ["stages=[grpo]"], group: stages, paper_l2: 0.33}
+  sft_grpo: {from: sft, group: stages, paper_l2: 0.19}
+  # SFT continued instead of GRPO, for the GRPO stage's compute matched by wall clock on
+  # this machine: 100 GRPO steps take ~300 s, an SFT step ~0.29 s, so ~1,000 more steps.
+  sft_continued: {from: sft, overrides: ["stages=[sft]", sft.steps=1000, sft.warmup_steps=0], group: stages}
+  # SFT data (then GRPO, as in the paper)
+  grpo_no_structure: {from: sft_no_structure, group: sft_data, paper_l2: 0.25}
+  grpo_no_reflection: {from: sft_no_reflection, group: sft_data, paper_l2: 0.23}
+  # each reward term removed
+  no_pos: {from: sft, overrides: [reward.weights.pos=0], group: reward_terms, paper_l2: 0.53}
+  no_ste: {from: sft, overrides: [reward.weights.ste=0], group: reward_terms, paper_l2: 0.21}
+  no_vel: {from: sft, overrides: [reward.weights.vel=0], group: reward_terms, paper_l2: 0.22}
+  no_tem: {from: sft, overrides: [reward.weights.tem=0], group: reward_terms, paper_l2: 0.24}
+  # hyperparameters
+  lambda_decaying:
+    from: sft
+    overrides: [reward.weights.pos=0.4, reward.weights.ste=0.3, reward.weights.vel=0.2, reward.weights.tem=0.1]
+    group: lambda
+    paper_l2: 0.22
+  beta_0.02: {from: sft, overrides: [algorithm.kl_coef=0.02], group: beta, paper_l2: 0.21}
+  beta_0.06: {from: sft, overrides: [algorithm.kl_coef=0.06], group: beta, paper_l2: 0.20}
+  G2: {from: sft, overrides: [rollout.group_size=2], group: group_size, paper_l2: 0.23}
+  G4: {from: sft, overrides: [rollout.group_size=4], group: group_size, paper_l2: 0.20}
+  G6: {from: sft, overrides: [rollout.group_size=6], group: group_size, paper_l2: 0.19}

@@ -1,0 +1,93 @@
+"""python -m r2dist.sweep: the sweep file's errors, the paper sweeps' dry runs, and a real
+sweep on Ray Tune (smoke recipe) that is killed, resumed and reported."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from r2dist.sweep.__main__ import main
+from r2dist.sweep.spec import SweepError, load_sweep
+
+REPO = Path(__file__).resolve().parent.parent
+SMOKE = REPO / "tests" / "sweep_smoke.yaml"
+TIMEOUT_S = 900
+
+
+@pytest.mark.parametrize("name", ["paper", "paper_small"])
+def test_the_paper_sweeps_resolve_every_run(name, capsys):
+    assert main([str(REPO / "recipes" / "sweeps" / f"{name}.yaml"), "--dry-run", "--out", "/tmp/x"]) == 0
+    out = capsys.readouterr().out
+    sweep = load_sweep(REPO / "recipes" / "sweeps" / f"{name}.yaml", "/tmp/x")
+    assert f"{len(sweep.shared_runs) + len(sweep.variant_runs)} runs; baseline sft_grpo" in out
+    for variant in ("no_pos", "beta_0.02", "G2", "grpo_no_reflection", "sft_only"):
+        assert variant in sweep.variants
+    no_pos = sweep.configs()["variant/no_pos/seed0"]
+    assert no_pos.reward.weights["pos"] == 0 and no_pos.stages == ["grpo"]
+    assert no_pos.model.name_or_path == "/tmp/x/shared/sft/seed0/models/sft"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {from: nope}}", "from 'nope' is not a shared stage"),
+        ("name: a\nrecipe: local\nbaseline: c\nvariants: {b: {}}", "baseline 'c' is not a variant"),
+        ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {overides: []}}", "unknown key(s) ['overides']"),
+        ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {overrides: [grpo.stepz=3]}}", "variant/b/seed0"),
+        ("recipe: local\nbaseline: b\nvariants: {b: {}}", "missing key 'name'"),
+    ],
+)
+def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(SweepError) as err:
+        load_sweep(path, tmp_path).configs()
+    assert message in str(err.value) and str(path) in str(err.value)
+
+
+def sweep_command(out: Path) -> list[str]:
+    return [sys.executable, "-m", "r2dist.sweep", str(SMOKE), "--out", str(out), "--cpus-per-trial", "1"]
+
+
+def env() -> dict[str, str]:
+    return {**os.environ, "WANDB_MODE": "offline", "HF_HUB_OFFLINE": "1", "RAY_AUTH_MODE": "disabled"}
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_resumes_keeps_finished_trials_and_reports(tmp_path):
+    out = tmp_path / "sweep"
+    first = out / "trials" / "grpo" / "seed0" / "summary.json"
+    proc = subprocess.Popen(
+        sweep_command(out), cwd=REPO, env=env(), start_new_session=True,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + TIMEOUT_S
+    try:
+        while not first.exists() and not (out / "trials" / "beta_0.02" / "seed0" / "summary.json").exists():
+            assert proc.poll() is None, "the sweep ended before the kill point"
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    # A trial whose run had finished when the sweep died: its model is not trained again
+    # (Tune may start the trial again; the r2dist run inside finds every phase done).
+    finished = next(p for p in (out / "trials").glob("*/seed0/models/grpo/model.safetensors"))
+    stamp = finished.stat().st_mtime_ns
+    done = subprocess.run(sweep_command(out), cwd=REPO, env=env(), capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert finished.stat().st_mtime_ns == stamp
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["variants"]) == {"sft_only", "grpo", "beta_0.02"}
+    base = report["variants"]["grpo"]["vs_baseline"]
+    assert base["reward"]["mean"] == 0.0 and base["reward"]["n"] == 8  # the smoke recipe's 8 scenes
+    assert report["variants"]["sft_only"]["figures"]["valid_rate"] is not None
+    assert "| beta_0.02 | beta |" in (out / "report.md").read_text()
+    assert sorted(p.name for p in out.glob("ablation_*.png")) == ["ablation_beta.png", "ablation_stages.png"]
