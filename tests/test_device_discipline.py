@@ -25,7 +25,7 @@ from ray_fixtures import build_world, tiny_config
 
 import r2dist.workers.learner as learner_module
 from r2dist.rollout.base import SamplingParams
-from r2dist.workers.learner import GRPOBatch, Learner
+from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
 from r2dist.workers.rollout_worker import RolloutWorker
 
 META = torch.device("meta")
@@ -75,7 +75,7 @@ def _checked_forward(model: torch.nn.Module, monkeypatch) -> None:
 @pytest.fixture
 def meta_learner(world, monkeypatch) -> Learner:
     cfg, splits, model = world
-    learner = Learner(cfg, "grpo", model, splits, ref_path=model)
+    learner = Learner(cfg, LearnerSpec("grpo", model, splits, ref_path=model))
     _checked_forward(learner.engine.model, monkeypatch)
     _checked_forward(learner.reference, monkeypatch)
     return learner

@@ -14,7 +14,7 @@ import r2dist.workers.learner as learner_module
 from r2dist.algo import grpo_loss, kl_penalty
 from r2dist.models.batching import sequence_batch
 from r2dist.recipes import RecipeError, load_config
-from r2dist.workers.learner import GRPOBatch, Learner
+from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
 from r2dist.workers.train_engine import lr_factor
 
 IDS = ["s0", "s1"]
@@ -32,7 +32,7 @@ def world(tmp_path_factory):
 def make_learner(world, stage: str = "grpo", backend: str = "torch", **sections) -> Learner:
     root, splits, model = world
     cfg = tiny_config(root, learner={"backend": backend}, **sections)
-    return Learner(cfg, stage, model, splits, ref_path=model if stage == "grpo" else None)
+    return Learner(cfg, LearnerSpec(stage, model, splits, ref_path=model if stage == "grpo" else None))
 
 
 def by_hand(learner: Learner, model, temperature: float):

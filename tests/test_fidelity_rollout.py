@@ -15,7 +15,7 @@ from ray_fixtures import build_world, tiny_config
 from r2dist.models.loading import load_processor
 from r2dist.rollout.base import SamplingParams
 from r2dist.rollout.vllm_inputs import stop_token_ids
-from r2dist.workers.learner import GRPOBatch, Learner
+from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
 from r2dist.workers.rollout_worker import RolloutWorker
 
 IDS = ["s0", "s1"]
@@ -95,7 +95,7 @@ def test_behaviour_logprobs_are_the_learners_at_the_sampling_temperature(world):
     groups = worker.generate("train", IDS, 2, params)
     flat = [g for group in groups for g in group]
     assert all(g.version == 4 and len(g.logprobs) == len(g.token_ids) for g in flat)
-    learner = Learner(cfg, "grpo", model, splits)
+    learner = Learner(cfg, LearnerSpec("grpo", model, splits))
     learner.engine.model.load_state_dict(worker.engine.model.state_dict())
     row_ids = [i for i in IDS for _ in range(2)]
     teacher = learner.logprobs(GRPOBatch("train", row_ids, [g.token_ids for g in flat]))

@@ -437,12 +437,12 @@ def run_pipeline(cfg, phases: Phases) -> dict:
 def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) -> dict:
     """Learner and rollout worker phase by phase; the raw figures and log-prob differences."""
     from r2dist.rollout.base import SamplingParams
-    from r2dist.workers.learner import GRPOBatch, Learner
+    from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
     from r2dist.workers.rollout_worker import RolloutWorker
 
     P, G, T = sizes["prompts"], sizes["group"], sizes["new_tokens"]
     with phases("build_learner"):
-        learner = Learner(cfg, "grpo", model_dir, splits, ref_path=model_dir)
+        learner = Learner(cfg, LearnerSpec("grpo", model_dir, splits, ref_path=model_dir))
     with phases("build_rollout"):
         rollout = RolloutWorker(cfg, model_dir, splits)
     captured = capture_sampler(rollout.engine.model, torch)

@@ -23,6 +23,7 @@ from r2dist.sync.client import RolloutClient
 from r2dist.sync.senders import SenderSpec, WeightSender, make_sender
 
 if TYPE_CHECKING:
+    from r2dist.workers.learner import LearnerSpec
     from r2dist.workers.rollout_worker import Rollouts
 
 
@@ -131,15 +132,7 @@ class LearnerActor:
         """Rank 0's address and a free port, for torch.distributed's rendezvous."""
         return free_endpoint()
 
-    def setup(
-        self,
-        cfg: Config,
-        stage: str,
-        policy_path: str | Path,
-        splits: Mapping[str, str | Path],
-        ref_path: str | Path | None,
-        master: tuple[str, int],
-    ) -> None:
+    def setup(self, cfg: Config, learns: LearnerSpec, master: tuple[str, int]) -> None:
         os.environ.update(
             MASTER_ADDR=master[0],
             MASTER_PORT=str(master[1]),
@@ -163,9 +156,7 @@ class LearnerActor:
             deepspeed.init_distributed(dist_backend=sync_backend())
         from r2dist.workers.learner import Learner
 
-        self.learner = Learner(
-            cfg, stage, policy_path, splits, ref_path, self.rank, self.world_size
-        )
+        self.learner = Learner(cfg, learns, self.rank, self.world_size)
 
     # ----------------------------------------------------------------- the Learner's methods
 

@@ -15,8 +15,9 @@ complete only after every rank has written, so the last complete one is intact.
 from __future__ import annotations
 
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import ray
 import torch
@@ -28,6 +29,9 @@ from r2dist.runtime.actors import LearnerActor
 from r2dist.runtime.gather import CallFailed, gather
 from r2dist.sync.backends import transfer_backend, uses_handles
 from r2dist.sync.senders import SenderSpec
+
+if TYPE_CHECKING:
+    from r2dist.workers.learner import LearnerSpec
 
 DRAIN_S = 30.0  # after a failed transfer, how long the other ranks get to leave it
 
@@ -78,16 +82,7 @@ class WeightsHandle:
 class LearnerGroup:
     """K ``LearnerActor`` ranks in the run's placement group."""
 
-    def __init__(
-        self,
-        cfg: Config,
-        stage: str,
-        policy_path: str | Path,
-        splits: Mapping[str, str | Path],
-        ref_path: str | Path | None,
-        placement,
-        bundles: Sequence[int],
-    ):
+    def __init__(self, cfg: Config, learns: LearnerSpec, placement, bundles: Sequence[int]):
         self.cfg = cfg
         self.token = uuid.uuid4().hex  # identifies this group to the transfers built on it
         self.bundles = list(bundles)
@@ -105,7 +100,7 @@ class LearnerGroup:
             for rank, b in enumerate(bundles)
         ]
         master = self._call_rank0("endpoint")
-        self._call("setup", cfg, stage, policy_path, dict(splits), ref_path, master)
+        self._call("setup", cfg, learns, master)
         self._batch: tuple[object, ray.ObjectRef] | None = None
 
     # ----------------------------------------------------------------- calls

@@ -10,7 +10,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from r2dist.config import Config
-from r2dist.workers.learner import Learner
+from r2dist.workers.learner import Learner, LearnerSpec
 from r2dist.workers.reward_worker import RewardWorker
 from r2dist.workers.rollout_worker import RolloutWorker
 
@@ -29,7 +29,7 @@ class LocalRuntime:
         return RewardWorker(self.cfg, self.splits)
 
     def learner(self, stage: str, policy_path: str | Path, ref_path: str | Path | None = None) -> Learner:
-        return Learner(self.cfg, stage, policy_path, self.splits, ref_path)
+        return Learner(self.cfg, LearnerSpec(stage, policy_path, self.splits, ref_path))
 
     def shutdown(self) -> None:
         """Nothing to release: the workers die with their references."""

@@ -24,6 +24,7 @@ from r2dist.runtime.learner_group import LearnerGroup
 from r2dist.runtime.placement import Layout, bundle_node_ips, by_node, layout
 from r2dist.runtime.reward_pool import RewardPool
 from r2dist.runtime.rollout_group import RolloutGroup
+from r2dist.workers.learner import LearnerSpec
 
 log = logging.getLogger(__name__)
 
@@ -97,15 +98,10 @@ class RayRuntime:
     ) -> LearnerGroup:
         if self._learner is not None:
             self._learner.shutdown()
-        self._learner = LearnerGroup(
-            self.cfg,
-            stage,
-            _abs(policy_path),
-            self.splits,
-            _abs(ref_path) if ref_path is not None else None,
-            self.placement,
-            self.layout.learner_bundles,
+        learns = LearnerSpec(
+            stage, _abs(policy_path), self.splits, _abs(ref_path) if ref_path is not None else None
         )
+        self._learner = LearnerGroup(self.cfg, learns, self.placement, self.layout.learner_bundles)
         return self._learner
 
     def shutdown(self) -> None:

@@ -60,6 +60,17 @@ class GRPOBatch:
     behaviour_logprobs: list[list[float]] | None = None
 
 
+@dataclass(frozen=True)
+class LearnerSpec:
+    """What a learner trains, as one value: the local runtime builds a Learner from it,
+    the Ray runtime sends it to every rank of the learner group."""
+
+    stage: str
+    policy_path: str | Path
+    splits: Mapping[str, str | Path]
+    ref_path: str | Path | None = None  # the frozen KL reference (GRPO)
+
+
 def build_train_engine(cfg: Config, model, spec: OptimSpec) -> TrainEngine:
     if cfg.learner.backend == "deepspeed":
         return DeepSpeedTrainEngine(
@@ -81,27 +92,19 @@ def stage_optim_spec(cfg: Config, stage: str) -> OptimSpec:
 
 
 class Learner:
-    """Trains ``policy_path`` for one stage; ``ref_path`` is the frozen KL reference.
+    """Trains ``learns.policy_path`` for one stage; ``learns.ref_path`` is the frozen KL reference.
 
     As rank ``rank`` of ``world_size`` (the Ray learner group) it trains on its share
     of each batch's rows, with the whole batch's normalisers (``workers.distributed``).
     """
 
-    def __init__(
-        self,
-        cfg: Config,
-        stage: str,
-        policy_path: str | Path,
-        splits: Mapping[str, str | Path],
-        ref_path: str | Path | None = None,
-        rank: int = 0,
-        world_size: int = 1,
-    ):
+    def __init__(self, cfg: Config, learns: LearnerSpec, rank: int = 0, world_size: int = 1):
         self.cfg = cfg
-        self.stage = stage
+        self.stage = stage = learns.stage
+        policy_path, ref_path = learns.policy_path, learns.ref_path
         self.rank, self.world_size = rank, world_size
         processor = load_processor(policy_path, cfg.model)
-        self.store = SampleStore(splits, cfg.data, processor)
+        self.store = SampleStore(learns.splits, cfg.data, processor)
         self.pad_id = processor.pad_token_id
         self.spec = stage_optim_spec(cfg, stage)
         lc, bf16 = cfg.learner, cfg.model.dtype == "bfloat16"
