@@ -119,7 +119,7 @@ class AlgorithmConfig:
     # ahead are sampled while the learner trains; 0 = the synchronous step.
     max_staleness: int = 0
     # Cap of the behaviour importance weight pi_prox / pi_behaviour of a stale token
-    # (docs/method.md §3.4); 0 = no cap.
+    # (docs/method.md §3, "Stale batches"); 0 = no cap.
     behaviour_weight_cap: float = 0.0
 
 

@@ -101,7 +101,7 @@ def test_k1_trains_each_batch_one_version_behind_and_weights_it(world, local_k1)
     assert staleness == [0.0, 1.0, 1.0]
     weights = [m["actor/behaviour_weight"] for m in local_k1["metrics"]]
     # Near 1 but below: the sampler renormalises without the suppressed vision tokens,
-    # whose mass stays in the learner's pi_prox (docs/method.md §3.4).
+    # whose mass stays in the learner's pi_prox (docs/method.md §3, "Stale batches").
     assert all(0.9 < w < 1.1 for w in weights) and weights[0] < 1.0
     assert all(m["async/dropped_batches"] == 0 for m in local_k1["metrics"])
     # k = 1 trained on other batches than k = 0, so its weights differ.

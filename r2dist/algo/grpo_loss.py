@@ -59,7 +59,7 @@ def grpo_loss(
     objective. ``old_logp`` is then the proximal policy (the learner's weights
     before this update), which the clip is centred on, and each token's clipped
     term is weighted by pi_prox / pi_behaviour, capped at cfg.behaviour_weight_cap
-    (docs/method.md §3.4).
+    (docs/method.md §3, "Stale batches").
     """
     if logp.dim() != 2 or not logp.shape == old_logp.shape == mask.shape:
         raise ValueError(

@@ -28,7 +28,7 @@ class Generation:
     distribution the sampler drew it from (softmax(logits / T), vision tokens
     suppressed). ``version`` is the engine's weight version when the generation
     started: an asynchronous learner reads both to correct for staleness
-    (docs/method.md §3.4).
+    (docs/method.md §3, "Stale batches").
     """
 
     token_ids: list[int]
