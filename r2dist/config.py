@@ -158,6 +158,8 @@ class LearnerConfig:
     zero_stage: int = 3
     num_ranks: int = 1
     offload_optimizer: bool = False
+    # Response positions per chunk of the float32 log-prob and entropy computation.
+    logprob_chunk: int = 2048
 
 
 @dataclass

@@ -128,6 +128,7 @@ RANGES: dict[str, Range] = {
     "grpo.prompts_per_step": at_least(1),
     "grpo.log_samples_every": at_least(0),
     "learner.num_ranks": at_least(1),
+    "learner.logprob_chunk": at_least(1),
     "eval.num_samples": at_least(0),
     "eval.max_new_tokens": at_least(1),
     "eval.batch_size": at_least(1),

@@ -15,6 +15,8 @@ from r2dist.algo import (
     STD_MODES,
     aggregate,
     check_algorithm_config,
+    chunked_entropy,
+    chunked_logprobs,
     count_normalizers,
     entropy_from_logits,
     group_advantages,
@@ -22,7 +24,6 @@ from r2dist.algo import (
     grpo_loss,
     kl_penalty,
     sft_loss,
-    sft_num_tokens,
     token_logprobs,
 )
 from r2dist.config import AlgorithmConfig
@@ -439,27 +440,41 @@ def test_token_logprobs_match_log_softmax_with_gradient():
 
 
 def test_sft_loss_hand_case():
-    # Position t predicts labels[t+1]. p = [1/4, 3/4] at t=0, [3/4, 1/4] at t=1.
-    ln3 = math.log(3.0)
-    logits = t([[[0.0, ln3], [ln3, 0.0], [0.0, 0.0], [0.0, 0.0]]], torch.float32)
-    labels = torch.tensor([[-100, 1, 0, -100]])  # prompt, two answer tokens, pad
-    # Targets after the shift: 1 at t=0 and 0 at t=1, each p = 3/4; t=2, 3 masked.
-    want = -math.log(0.75)
-    assert sft_loss(logits, labels).item() == pytest.approx(want, rel=1e-6)
-    assert sft_num_tokens(labels) == 2
-    empty = sft_loss(logits.requires_grad_(), torch.full((1, 4), -100))
-    (grad,) = torch.autograd.grad(empty, logits)
+    # Two response tokens of p = 3/4 each and a padded one (any value, masked).
+    logp = t([[math.log(0.75), math.log(0.75), -50.0]], torch.float32)
+    mask = torch.tensor([[True, True, False]])
+    assert sft_loss(logp, mask).item() == pytest.approx(-math.log(0.75), rel=1e-6)
+    empty = sft_loss(logp.requires_grad_(), torch.zeros(1, 3, dtype=torch.bool))
+    (grad,) = torch.autograd.grad(empty, logp)
     assert empty.item() == 0.0 and torch.isfinite(grad).all()
 
 
 def test_sft_micro_batches_sum_to_full_batch():
     gen = torch.Generator().manual_seed(3)
-    logits = torch.randn(5, 6, 9, dtype=torch.float64, generator=gen)
-    labels = torch.randint(0, 9, (5, 6), generator=gen)
-    labels[:, :2] = -100
-    labels[1, :] = -100
-    labels[3, 4:] = -100
-    full = sft_loss(logits, labels)
-    n = sft_num_tokens(labels)
-    parts = sum(sft_loss(logits[s], labels[s], n) for s in (slice(0, 2), slice(2, 5)))
+    logp = -torch.rand(5, 6, dtype=torch.float64, generator=gen)
+    mask = torch.rand(5, 6, generator=gen) > 0.3
+    mask[1] = False
+    full = sft_loss(logp, mask)
+    n = int(mask.sum())
+    parts = sum(sft_loss(logp[s], mask[s], n) for s in (slice(0, 2), slice(2, 5)))
     assert torch.allclose(parts.double(), full.double(), atol=1e-6)
+
+
+@pytest.mark.parametrize("temperature", [1.0, 0.7])
+def test_chunked_logprobs_and_entropy_equal_the_whole_computation(temperature):
+    gen = torch.Generator().manual_seed(5)
+    logits = torch.randn(3, 7, 11, generator=gen, requires_grad=True)
+    targets = torch.randint(0, 11, (3, 7), generator=gen)
+    weights = torch.randn(3, 7, generator=gen)
+    whole = token_logprobs(logits, targets, temperature)
+    (want,) = torch.autograd.grad((whole * weights).sum(), logits)
+    chunked = chunked_logprobs(logits, targets, temperature, chunk=4)  # 21 positions: 6 chunks
+    (got,) = torch.autograd.grad((chunked * weights).sum(), logits)
+    torch.testing.assert_close(chunked, whole, rtol=0, atol=1e-6)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        chunked_entropy(logits, temperature, chunk=4),
+        entropy_from_logits(logits, temperature).detach(),
+        rtol=0,
+        atol=1e-6,
+    )

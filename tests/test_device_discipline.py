@@ -60,14 +60,17 @@ def _on_meta(tensors) -> None:
 
 
 def _checked_forward(model: torch.nn.Module, monkeypatch) -> None:
-    """``model`` on meta, its forward a device check that returns meta logits."""
+    """``model`` on meta, its forward a device check that returns meta logits at the
+    positions asked for (``logits_to_keep``: [N, R] positions)."""
     model.to(META)
     vocab = model.config.text_config.vocab_size
 
     def forward(**kwargs):
         _on_meta([v for v in kwargs.values() if isinstance(v, torch.Tensor)])
-        rows, length = kwargs["input_ids"].shape
-        return SimpleNamespace(logits=torch.zeros(rows, length, vocab, device=META, requires_grad=True))
+        rows, length = kwargs["logits_to_keep"].shape
+        return SimpleNamespace(
+            logits=torch.zeros(rows, length, vocab, device=META, requires_grad=True)
+        )
 
     monkeypatch.setattr(model, "forward", forward)
 
@@ -82,14 +85,14 @@ def meta_learner(world, monkeypatch) -> Learner:
 
 
 def test_sft_step_feeds_the_model_on_its_device(meta_learner, monkeypatch):
-    _stop_at(monkeypatch, "sft_loss")  # given the logits and the labels
+    _stop_at(monkeypatch, "sft_loss")  # given the log-probs and the response mask
     with pytest.raises(ReachedOnDevice):
         meta_learner.sft_step("train", IDS)
 
 
 @pytest.mark.parametrize("reference", [False, True])
 def test_logprobs_feed_the_model_on_its_device(meta_learner, monkeypatch, reference):
-    _stop_at(monkeypatch, "token_logprobs")  # given the logits and the target ids
+    _stop_at(monkeypatch, "chunked_logprobs")  # given the logits and the target ids
     with pytest.raises(ReachedOnDevice):
         meta_learner.logprobs(GRPOBatch("train", IDS, RESPONSES), reference=reference)
 

@@ -37,17 +37,21 @@ def make_learner(world, stage: str = "grpo", backend: str = "torch", **sections)
 
 def by_hand(learner: Learner, model, temperature: float):
     """Per-row log-probs and the [tokens] entropies of BATCH's responses at ``temperature``,
-    from one forward of ``model`` outside the learner."""
-    micro = sequence_batch(
-        learner.store.encode("train", IDS), BATCH.response_ids, learner.pad_id, learner.device
-    )
+    from every position's logits of one forward of ``model`` outside the learner."""
+    prompts = learner.store.encode("train", IDS)
+    micro = sequence_batch(prompts, BATCH.response_ids, learner.pad_id, learner.device)
     with torch.no_grad():
-        logits = model(**micro.model_kwargs()).logits
+        logits = model(**{**micro.model_kwargs(), "logits_to_keep": 0}).logits
     log_p = torch.log_softmax(logits[:, :-1].double() / temperature, dim=-1)
-    mask = micro.target_mask
-    logp = log_p.gather(-1, micro.input_ids[:, 1:, None]).squeeze(-1).float()
-    entropy = -(log_p.exp() * log_p).sum(-1)[mask].float()
-    return [logp[i][mask[i]] for i in range(len(IDS))], entropy
+    picked = log_p.gather(-1, micro.input_ids[:, 1:, None]).squeeze(-1).float()
+    entropy = -(log_p.exp() * log_p).sum(-1).float()
+    # Response token j of row i is input_ids[i, len(prompt) + j], predicted at the position before.
+    spans = [
+        slice(len(p.input_ids) - 1, len(p.input_ids) - 1 + len(r))
+        for p, r in zip(prompts, BATCH.response_ids, strict=True)
+    ]
+    rows = [picked[i, span] for i, span in enumerate(spans)]
+    return rows, torch.cat([entropy[i, span] for i, span in enumerate(spans)])
 
 
 def assert_rows_close(got, want) -> None:

@@ -9,13 +9,16 @@ as in TRL and verl (see ``r2dist.rollout.hf_engine``).
 Both work in float32: bfloat16 log-probs are too coarse for a PPO ratio. At
 T = 1 float32 logits are used as they are, so nothing of size [N, L, V] is
 kept besides the logits themselves; bfloat16 logits, or any other
-temperature, cost one float32 copy.
+temperature, cost one float32 copy. The learner asks the model for logits at
+response positions only and reads them in chunks (``chunked_logprobs``), so
+that copy is one chunk's.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor
+from torch.utils.checkpoint import checkpoint
 
 
 def tempered(logits: Tensor, temperature: float = 1.0) -> Tensor:
@@ -46,3 +49,38 @@ def entropy_from_logits(logits: Tensor, temperature: float = 1.0) -> Tensor:
     probs = torch.softmax(z, dim=-1)
     # einsum contracts as a batched dot product: no [N, L, V] product tensor.
     return torch.logsumexp(z, dim=-1) - torch.einsum("...v,...v->...", probs, z)
+
+
+def chunked_logprobs(
+    logits: Tensor, targets: Tensor, temperature: float = 1.0, chunk: int = 2048
+) -> Tensor:
+    """``token_logprobs`` of logits [N, R, V], ``chunk`` positions at a time.
+
+    Under autograd each chunk is checkpointed: the float32 (tempered) copy of one
+    chunk exists at a time, in forward and again in backward, instead of one of the
+    whole [N, R, V] kept for backward.
+    """
+    if logits.shape[:-1] != targets.shape:
+        raise ValueError(f"logits {tuple(logits.shape)} and targets {tuple(targets.shape)} differ")
+    flat_logits, flat_targets = logits.flatten(0, 1), targets.flatten()
+    grad = torch.is_grad_enabled() and logits.requires_grad
+    parts = []
+    for start in range(0, flat_targets.numel(), chunk):
+        piece = (flat_logits[start : start + chunk], flat_targets[start : start + chunk])
+        if grad:
+            parts.append(checkpoint(token_logprobs, *piece, temperature, use_reentrant=False))
+        else:
+            parts.append(token_logprobs(*piece, temperature))
+    return torch.cat(parts).view(targets.shape) if parts else logits.new_zeros(targets.shape)
+
+
+@torch.no_grad()
+def chunked_entropy(logits: Tensor, temperature: float = 1.0, chunk: int = 2048) -> Tensor:
+    """``entropy_from_logits`` of logits [N, R, V], ``chunk`` positions at a time (a
+    logged statistic: no gradient)."""
+    flat = logits.flatten(0, 1)
+    parts = [
+        entropy_from_logits(flat[start : start + chunk], temperature)
+        for start in range(0, flat.shape[0], chunk)
+    ]
+    return torch.cat(parts).view(logits.shape[:-1]) if parts else flat.new_zeros(logits.shape[:-1])

@@ -2,38 +2,19 @@
 
 from __future__ import annotations
 
-import torch.nn.functional as F
 from torch import Tensor
 
-IGNORE_INDEX = -100
 
+def sft_loss(logp: Tensor, mask: Tensor, global_num_tokens: int | None = None) -> Tensor:
+    """Mean negative log-likelihood of the response tokens: ``logp`` [N, R] holds log p
+    of each response token (``chunked_logprobs`` at T = 1), ``mask`` [N, R] marks real
+    tokens, so prompt, image and padding positions never enter.
 
-def _shift_labels(labels: Tensor) -> Tensor:
-    # Shift the labels, not the logits: slicing logits[:, :-1] would force a copy.
-    return F.pad(labels[:, 1:], (0, 1), value=IGNORE_INDEX)
-
-
-def sft_num_tokens(labels: Tensor) -> int:
-    """Tokens that carry loss in ``labels`` [N, L] (after the shift); sum over micro-batches."""
-    return int((labels[:, 1:] != IGNORE_INDEX).sum())
-
-
-def sft_loss(logits: Tensor, labels: Tensor, global_num_tokens: int | None = None) -> Tensor:
-    """Mean cross-entropy of logits [N, L, V] at position t against labels[:, t+1].
-
-    ``labels`` uses -100 for prompt, image and padding tokens. Under gradient
-    accumulation pass the whole batch's ``sft_num_tokens`` as
+    Under gradient accumulation pass the whole batch's response token count as
     ``global_num_tokens`` so the micro-batch losses sum to the full-batch loss.
     """
-    if labels.dim() != 2 or logits.shape[:-1] != labels.shape:
-        raise ValueError(f"logits {tuple(logits.shape)} and labels {tuple(labels.shape)} differ")
-    target = _shift_labels(labels)
-    total = F.cross_entropy(
-        logits.flatten(0, -2).float(),
-        target.flatten(),
-        ignore_index=IGNORE_INDEX,
-        reduction="sum",
-    )
-    if global_num_tokens is not None:
-        return total / max(global_num_tokens, 1)
-    return total / (target != IGNORE_INDEX).sum().clamp(min=1)
+    if logp.dim() != 2 or logp.shape != mask.shape:
+        raise ValueError(f"logp {tuple(logp.shape)} and mask {tuple(mask.shape)} differ")
+    total = -logp.masked_fill(~mask, 0.0).sum()
+    count = global_num_tokens if global_num_tokens is not None else int(mask.sum())
+    return total / max(count, 1)

@@ -36,15 +36,20 @@ class SequenceBatch:
     """Prompt + response rows for a learner forward.
 
     input_ids, attention_mask: [N, L] right-padded.
-    target_mask: [N, L-1], true where target token input_ids[:, 1:] is a response token.
     pixel_values: [sum P, D]; image_grid_thw: [N, 3].
+    Response layout [N, R], R the longest response: ``response_ids[i, j]`` is token j
+    of row i's response, predicted by the logits at ``logit_positions[i, j]`` (the
+    position before it); ``response_mask`` is false past a response's end, where the
+    position repeats one of the row's own and the id is the pad.
     """
 
     input_ids: torch.Tensor
     attention_mask: torch.Tensor
-    target_mask: torch.Tensor
     pixel_values: torch.Tensor
     image_grid_thw: torch.Tensor
+    logit_positions: torch.Tensor
+    response_ids: torch.Tensor
+    response_mask: torch.Tensor
 
     @property
     def num_rows(self) -> int:
@@ -55,12 +60,20 @@ class SequenceBatch:
         (DeepSpeed's ``forward`` does not either)."""
         return SequenceBatch(**{k: v.to(device) for k, v in vars(self).items()})
 
+    @property
+    def num_tokens(self) -> int:
+        """Padded tokens of one forward (rows x longest row): what a token budget bounds."""
+        return self.input_ids.numel()
+
     def model_kwargs(self) -> dict[str, torch.Tensor]:
+        """The forward's inputs; ``logits_to_keep`` makes the model's own lm_head run at
+        the response positions only (no logits for the prompt, the image or padding)."""
         return {
             "input_ids": self.input_ids,
             "attention_mask": self.attention_mask,
             "pixel_values": self.pixel_values,
             "image_grid_thw": self.image_grid_thw,
+            "logits_to_keep": self.logit_positions,
         }
 
 
@@ -91,22 +104,29 @@ def sequence_batch(
     """
     if len(prompts) != len(responses):
         raise ValueError(f"{len(prompts)} prompts but {len(responses)} responses")
+    n = len(prompts)
     lengths = [len(p.input_ids) + len(r) for p, r in zip(prompts, responses, strict=True)]
-    width = max(lengths)
-    ids = torch.full((len(prompts), width), pad_id, dtype=torch.long)
-    mask = torch.zeros((len(prompts), width), dtype=torch.long)
-    target = torch.zeros((len(prompts), width - 1), dtype=torch.bool)
+    width, longest = max(lengths), max(len(r) for r in responses)
+    ids = torch.full((n, width), pad_id, dtype=torch.long)
+    mask = torch.zeros((n, width), dtype=torch.long)
+    positions = torch.zeros((n, longest), dtype=torch.long)
+    targets = torch.full((n, longest), pad_id, dtype=torch.long)
+    target_mask = torch.zeros((n, longest), dtype=torch.bool)
     for row, (p, r) in enumerate(zip(prompts, responses, strict=True)):
-        n_prompt = len(p.input_ids)
+        n_prompt, n_resp = len(p.input_ids), len(r)
         ids[row, : lengths[row]] = torch.tensor(list(p.input_ids) + list(r))
         mask[row, : lengths[row]] = 1
-        target[row, n_prompt - 1 : lengths[row] - 1] = True
+        # Token j of the response sits at n_prompt + j; the logits before it predict it.
+        positions[row] = torch.arange(longest).clamp(max=max(n_resp - 1, 0)) + n_prompt - 1
+        targets[row, :n_resp] = torch.tensor(list(r))
+        target_mask[row, :n_resp] = True
     batch = SequenceBatch(
         ids,
         mask,
-        target,
         torch.cat([p.pixel_values for p in prompts]),
         torch.cat([p.image_grid_thw for p in prompts]),
+        positions,
+        targets,
+        target_mask,
     )
     return batch if device is None else batch.to(device)
-

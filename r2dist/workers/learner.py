@@ -16,13 +16,13 @@ from pathlib import Path
 import torch
 
 from r2dist.algo import (
-    entropy_from_logits,
+    chunked_entropy,
+    chunked_logprobs,
     grpo_loss,
     sft_loss,
-    token_logprobs,
 )
 from r2dist.config import Config
-from r2dist.models.batching import SequenceBatch, sequence_batch
+from r2dist.models.batching import sequence_batch
 from r2dist.models.loading import load_model, load_policy, load_processor
 from r2dist.workers.distributed import (
     all_finite,
@@ -139,7 +139,8 @@ class Learner:
             prompts = self.store.encode(split, ids[rows])
             micro = sequence_batch(prompts, responses[rows], self.pad_id, self.device)
             logits = self.engine(**micro.model_kwargs()).logits
-            loss = sft_loss(logits, _labels(micro), global_num_tokens=total_tokens) * keep
+            logp = chunked_logprobs(logits, micro.response_ids, 1.0, self._chunk)
+            loss = sft_loss(logp, micro.response_mask, global_num_tokens=total_tokens) * keep
             if not all_finite(loss, self.world_size):
                 return self._skip_loss("sft", loss)
             # DeepSpeed averages gradients over ranks; each rank's loss is a share of the sum.
@@ -165,10 +166,12 @@ class Learner:
             rows, keep = rows_or_dummy(rows)
             prompts = self.store.encode(batch.split, batch.ids[rows])
             micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
-            logp = _target_logprobs(model(**micro.model_kwargs()).logits, micro, self._temperature)
+            logits = model(**micro.model_kwargs()).logits
+            logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
-                out.extend(logp[i][micro.target_mask[i]].cpu() for i in range(micro.num_rows))
+                mask = micro.response_mask
+                out.extend(logp[i][mask[i]].cpu() for i in range(micro.num_rows))
         self._peaks.update(self._memory_peaks("ref" if reference else "old"))
         return out
 
@@ -211,9 +214,9 @@ class Learner:
             rows, keep = rows_or_dummy(rows)
             prompts = self.store.encode(batch.split, batch.ids[rows])
             micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
-            mask = micro.target_mask
+            mask = micro.response_mask
             logits = self.engine(**micro.model_kwargs()).logits
-            logp = _target_logprobs(logits, micro, self._temperature)
+            logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
             ref = _scatter(ref_logp[rows], mask) if ref_logp else None
             loss, parts = grpo_loss(
@@ -225,8 +228,7 @@ class Learner:
                 return self._skip_loss("grpo", loss)
             self.engine.backward(loss * self.world_size)
             weight = keep * int(mask.sum()) / max(num_tokens, 1)
-            with torch.no_grad():
-                entropy = entropy_from_logits(logits[:, :-1][mask], self._temperature).mean()
+            entropy = chunked_entropy(logits, self._temperature, self._chunk)[mask].mean()
             parts = {**parts, "entropy": entropy}
             for key, value in parts.items():
                 sums[key] = sums.get(key, 0.0) + float(value) * weight
@@ -238,6 +240,10 @@ class Learner:
         """The sampling temperature: every log-prob the loss and the KL read, and the
         entropy, are of softmax(logits / T), the distribution responses came from."""
         return self.cfg.rollout.temperature
+
+    @property
+    def _chunk(self) -> int:
+        return self.cfg.learner.logprob_chunk
 
     def _norm_length(self) -> int:
         return self.cfg.algorithm.norm_length or self.cfg.rollout.max_new_tokens
@@ -329,22 +335,8 @@ class Learner:
             self.engine.scheduler.step()
 
 
-def _labels(batch: SequenceBatch) -> torch.Tensor:
-    """[N, L] labels with -100 everywhere but response tokens (sft_loss shifts them)."""
-    labels = torch.full_like(batch.input_ids, -100)
-    labels[:, 1:] = torch.where(batch.target_mask, batch.input_ids[:, 1:], -100)
-    return labels
-
-
-def _target_logprobs(
-    logits: torch.Tensor, batch: SequenceBatch, temperature: float
-) -> torch.Tensor:
-    """[N, L-1]: log p(input_ids[:, t+1]) from logits[:, t] / temperature."""
-    return token_logprobs(logits[:, :-1], batch.input_ids[:, 1:], temperature)
-
-
 def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:
-    """Place per-response token values back into the [N, L-1] target layout (on the
+    """Place per-response token values back into the [N, R] response layout (on the
     mask's device: the learner's)."""
     out = torch.zeros(mask.shape, dtype=torch.float32, device=mask.device)
     out[mask] = torch.cat(list(values)).to(mask.device, torch.float32)
