@@ -126,6 +126,9 @@ class SFTConfig:
     steps: int = 100
     batch_size: int = 8  # samples per optimizer step (micro_batch x accumulation)
     micro_batch_size: int = 8
+    # > 0: micro-batches packed by length up to this many padded tokens each,
+    # instead of micro_batch_size rows (0 = off).
+    micro_batch_tokens: int = 0
     lr: float = 1e-5
     min_lr_ratio: float = 0.1
     warmup_steps: int = 0
@@ -141,6 +144,9 @@ class GRPOConfig:
     steps: int = 750
     prompts_per_step: int = 8  # total accumulated batch of prompts
     micro_batch_size: int = 12  # responses per learner forward
+    # > 0: micro-batches packed by length up to this many padded tokens each,
+    # instead of micro_batch_size rows (0 = off).
+    micro_batch_tokens: int = 0
     lr: float = 5e-7
     min_lr_ratio: float = 0.0
     warmup_steps: int = 0

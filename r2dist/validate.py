@@ -117,6 +117,7 @@ RANGES: dict[str, Range] = {
         for key, rule in {
             "steps": at_least(1),
             "micro_batch_size": at_least(1),
+            "micro_batch_tokens": at_least(0),  # 0: micro_batch_size rows instead
             "lr": above(0),
             "min_lr_ratio": within(0, 1),
             "warmup_steps": at_least(0),

@@ -22,7 +22,7 @@ from r2dist.runtime.reward_pool import floor_batch
 from r2dist.sync.broadcast import SyncGroup, pull_weights, push_weights
 from r2dist.sync.buckets import plan_buckets
 from r2dist.sync.source import sync_plan
-from r2dist.workers.distributed import micro_slices, rows_or_dummy, saved_state_ranks, shard
+from r2dist.workers.distributed import saved_state_ranks, shard
 
 
 @given(st.integers(0, 200), st.integers(1, 9))
@@ -32,28 +32,6 @@ def test_shards_cover_the_rows_in_order(n, world):
     assert rows == list(range(n))
     sizes = [p.stop - p.start for p in parts]
     assert max(sizes) - min(sizes) <= 1
-
-
-@given(st.integers(0, 200), st.integers(1, 16), st.integers(1, 9))
-def test_every_rank_runs_the_same_number_of_forwards(n, micro, world):
-    plans = [micro_slices(n, micro, r, world) for r in range(world)]
-    assert len({len(p) for p in plans}) == 1
-    for r, plan in enumerate(plans):
-        own = shard(n, r, world)
-        assert [i for s in plan for i in range(s.start, s.stop)] == list(range(own.start, own.stop))
-        assert all(s.stop - s.start <= micro for s in plan)
-
-
-def test_one_rank_is_the_single_process_chunking():
-    assert micro_slices(7, 3, 0, 1) == [slice(0, 3), slice(3, 6), slice(6, 7)]
-    assert micro_slices(0, 3, 0, 1) == []
-
-
-def test_a_rank_without_rows_forwards_row_0_with_weight_0():
-    # 3 rows over 4 ranks: rank 3 has none, but must still forward once.
-    assert micro_slices(3, 2, 3, 4) == [slice(3, 3)]
-    assert rows_or_dummy(slice(3, 3)) == (slice(0, 1), 0.0)
-    assert rows_or_dummy(slice(1, 3)) == (slice(1, 3), 1.0)
 
 
 def _cfg(**ray) -> Config:

@@ -1,11 +1,12 @@
 """What a learner rank needs to train on its share of a batch (ZeRO-3 data parallelism).
 
 Every rank receives the whole batch (ids and token lists, not images) and
-trains on its own contiguous rows, so the loss normalisers (sequences, tokens)
-are the whole batch's on every rank by construction. Under ZeRO-3 every
-forward gathers parameters collectively, so all ranks must run the same number
-of forwards through the same modules: a rank with fewer rows runs zero-weighted
-dummy forwards on row 0 of the batch. Every prompt carries its image (the
+trains on its own contiguous rows (``r2dist.workers.micro_batches`` plans
+them), so the loss normalisers (sequences, tokens) are the whole batch's on
+every rank by construction. Under ZeRO-3 every forward gathers parameters
+collectively, so all ranks must run the same number of forwards through the
+same modules: a rank with fewer micro-batches runs zero-weighted dummy
+forwards on row 0 of the batch. Every prompt carries its image (the
 processor requires one), so a dummy forward also runs the vision tower, and no
 rank ever skips it.
 
@@ -22,9 +23,6 @@ import torch
 
 log = logging.getLogger(__name__)
 
-DUMMY_ROWS = slice(0, 1)
-
-
 def shard(n: int, rank: int, world: int) -> slice:
     """Rank ``rank``'s contiguous rows of ``n``; shares differ by at most one row."""
     base, extra = divmod(n, world)
@@ -32,21 +30,9 @@ def shard(n: int, rank: int, world: int) -> slice:
     return slice(start, start + base + (rank < extra))
 
 
-def micro_slices(n: int, micro: int, rank: int, world: int) -> list[slice]:
-    """This rank's micro-batches of at most ``micro`` rows, padded with empty slices
-    so that every rank runs ``ceil(ceil(n / world) / micro)`` forwards."""
-    own = shard(n, rank, world)
-    most_rows = -(-n // world)
-    count = -(-most_rows // micro)
-    return [
-        slice(min(own.start + i * micro, own.stop), min(own.start + (i + 1) * micro, own.stop))
-        for i in range(count)
-    ]
-
-
-def rows_or_dummy(rows: slice) -> tuple[slice, float]:
+def rows_or_dummy(rows: list[int]) -> tuple[list[int], float]:
     """(rows to forward, loss weight): an empty micro-batch forwards row 0 with weight 0."""
-    return (DUMMY_ROWS, 0.0) if rows.start == rows.stop else (rows, 1.0)
+    return ([0], 0.0) if not rows else (rows, 1.0)
 
 
 def _device() -> torch.device:

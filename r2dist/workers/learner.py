@@ -22,11 +22,10 @@ from r2dist.algo import (
     sft_loss,
 )
 from r2dist.config import Config
-from r2dist.models.batching import sequence_batch
+from r2dist.models.batching import SequenceBatch, sequence_batch
 from r2dist.models.loading import load_model, load_policy, load_processor
 from r2dist.workers.distributed import (
     all_finite,
-    micro_slices,
     rows_or_dummy,
     saved_stage_step,
     sharded_reference,
@@ -34,6 +33,7 @@ from r2dist.workers.distributed import (
     sum_over_ranks,
     zero3_model_context,
 )
+from r2dist.workers.micro_batches import micro_batches
 from r2dist.workers.sample_store import SampleStore
 from r2dist.workers.train_engine import (
     DeepSpeedTrainEngine,
@@ -131,13 +131,12 @@ class Learner:
         samples = self.store.samples(split, ids)
         tok = self.store.processor
         responses = [tok.encode_response(self.store.sft_target(s)) for s in samples]
-        total_tokens = sum(len(r) for r in responses)  # the whole batch's sft_num_tokens
+        total_tokens = sum(len(r) for r in responses)  # the whole batch's, every rank
         loss_sum = 0.0
-        micro_size = self.cfg.sft.micro_batch_size
-        for rows in micro_slices(len(ids), micro_size, self.rank, self.world_size):
-            rows, keep = rows_or_dummy(rows)
-            prompts = self.store.encode(split, ids[rows])
-            micro = sequence_batch(prompts, responses[rows], self.pad_id, self.device)
+        sft = self.cfg.sft
+        plan = self._micro_batches(split, ids, responses, sft.micro_batch_size, sft.micro_batch_tokens)
+        for _, keep, micro in plan:
+            micro = micro.to(self.device)
             logits = self.engine(**micro.model_kwargs()).logits
             logp = chunked_logprobs(logits, micro.response_ids, 1.0, self._chunk)
             loss = sft_loss(logp, micro.response_mask, global_num_tokens=total_tokens) * keep
@@ -160,20 +159,17 @@ class Learner:
         if model is None:
             return []
         self._unpark()
-        out: list[torch.Tensor] = []
-        micro_size = self.cfg.grpo.micro_batch_size
-        for rows in micro_slices(len(batch.ids), micro_size, self.rank, self.world_size):
-            rows, keep = rows_or_dummy(rows)
-            prompts = self.store.encode(batch.split, batch.ids[rows])
-            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
+        by_row: dict[int, torch.Tensor] = {}
+        for rows, keep, micro in self._grpo_micro_batches(batch):
+            micro = micro.to(self.device)
             logits = model(**micro.model_kwargs()).logits
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
                 mask = micro.response_mask
-                out.extend(logp[i][mask[i]].cpu() for i in range(micro.num_rows))
+                by_row.update((row, logp[i][mask[i]].cpu()) for i, row in enumerate(rows))
         self._peaks.update(self._memory_peaks("ref" if reference else "old"))
-        return out
+        return [by_row[row] for row in sorted(by_row)]  # this rank's rows, in row order
 
     def grpo_update(
         self,
@@ -210,15 +206,13 @@ class Learner:
         n = len(batch.ids)
         num_tokens = sum(len(r) for r in batch.response_ids)
         sums: dict[str, float] = {}
-        for rows in micro_slices(n, self.cfg.grpo.micro_batch_size, self.rank, self.world_size):
-            rows, keep = rows_or_dummy(rows)
-            prompts = self.store.encode(batch.split, batch.ids[rows])
-            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
+        for rows, keep, micro in self._grpo_micro_batches(batch):
+            micro = micro.to(self.device)
             mask = micro.response_mask
             logits = self.engine(**micro.model_kwargs()).logits
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
-            old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
-            ref = _scatter(ref_logp[rows], mask) if ref_logp else None
+            old = logp.detach() if old_logp is None else _scatter([old_logp[i] for i in rows], mask)
+            ref = _scatter([ref_logp[i] for i in rows], mask) if ref_logp else None
             loss, parts = grpo_loss(
                 logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
                 norm_length=self._norm_length(), global_num_seqs=n, global_num_tokens=num_tokens,
@@ -234,6 +228,34 @@ class Learner:
                 sums[key] = sums.get(key, 0.0) + float(value) * weight
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
         return {**sum_over_ranks(sums, self.world_size), **self._step("grpo")}
+
+    def _grpo_micro_batches(self, batch: GRPOBatch) -> list[tuple[list[int], float, SequenceBatch]]:
+        g = self.cfg.grpo
+        return self._micro_batches(
+            batch.split, batch.ids, batch.response_ids, g.micro_batch_size, g.micro_batch_tokens
+        )
+
+    def _micro_batches(
+        self,
+        split: str,
+        ids: Sequence[str],
+        responses: Sequence[Sequence[int]],
+        rows: int,
+        tokens: int,
+    ) -> list[tuple[list[int], float, SequenceBatch]]:
+        """This rank's micro-batches of a step: (rows, loss weight, batch on the CPU).
+
+        Every rank encodes the whole step's prompts: the plan needs every row's
+        length (``r2dist.workers.micro_batches``); the store caches each prompt.
+        """
+        prompts = self.store.encode(split, ids)
+        lengths = [len(p.input_ids) + len(r) for p, r in zip(prompts, responses, strict=True)]
+        out = []
+        for plan_rows in micro_batches(lengths, self.rank, self.world_size, rows, tokens):
+            picked, keep = rows_or_dummy(plan_rows)
+            micro = sequence_batch([prompts[i] for i in picked], [responses[i] for i in picked], self.pad_id)
+            out.append((picked, keep, micro))
+        return out
 
     @property
     def _temperature(self) -> float:
