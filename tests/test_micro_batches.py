@@ -3,12 +3,16 @@ contiguous rows once, and a token budget bounds each forward's padded tokens."""
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
 from ray_fixtures import build_world, tiny_config
 
+import r2dist.workers.learner as learner_module
+from r2dist.models.batching import sequence_batch
 from r2dist.workers.distributed import rows_or_dummy, shard
 from r2dist.workers.learner import GRPOBatch, Learner
 from r2dist.workers.micro_batches import micro_batches, token_shard
@@ -112,3 +116,21 @@ def test_sft_token_budget_gives_the_fixed_micro_batch_loss_and_gradient(world):
     a = learner_with(world, "sft", "torch", 1, 0).sft_step("train", IDS)
     b = learner_with(world, "sft", "torch", 1, 10_000).sft_step("train", IDS)  # one forward, not 4
     assert (b["loss"], b["grad_norm"]) == pytest.approx((a["loss"], a["grad_norm"]), rel=1e-5)
+
+
+def test_a_step_builds_its_micro_batches_once_for_every_pass(world, monkeypatch):
+    learner = learner_with(world, "grpo", "torch", 2, 0)
+    built: list[int] = []
+
+    def counted(prompts, responses, pad_id):
+        built.append(len(prompts))
+        return sequence_batch(prompts, responses, pad_id)
+
+    monkeypatch.setattr(learner_module, "sequence_batch", counted)
+    ref = learner.logprobs(BATCH, reference=True)
+    # Ray hands every call its own copy of the batch: recognised by value.
+    old = learner.logprobs(copy.deepcopy(BATCH))
+    learner.grpo_update(copy.deepcopy(BATCH), old, ref, ADVANTAGES)
+    assert built == [2, 2]  # two micro-batches, built for the first pass only
+    learner.logprobs(GRPOBatch("train", IDS, [[120, 7]] * 4), reference=True)  # the next step
+    assert built == [2, 2, 2, 2]

@@ -117,6 +117,7 @@ class Learner:
         self._parks = cfg.ray.colocate and cfg.rollout.engine == "vllm"
         self._parked = False
         self._peaks: dict[str, float] = {}
+        self._step_batches: tuple[tuple, list[tuple[list[int], float, SequenceBatch]]] | None = None
 
     @property
     def device(self) -> torch.device:
@@ -192,6 +193,7 @@ class Learner:
         stats: dict[str, float] = {}
         for _ in range(self.cfg.algorithm.num_iterations):
             stats = self._grpo_iteration(batch, old_logp, ref_logp, advantages)
+        self._step_batches = None  # the batch is done: free its pixels
         peaks, self._peaks = {**self._peaks, **self._memory_peaks("update")}, {}
         return {**stats, **peaks}
 
@@ -230,10 +232,17 @@ class Learner:
         return {**sum_over_ranks(sums, self.world_size), **self._step("grpo")}
 
     def _grpo_micro_batches(self, batch: GRPOBatch) -> list[tuple[list[int], float, SequenceBatch]]:
-        g = self.cfg.grpo
-        return self._micro_batches(
-            batch.split, batch.ids, batch.response_ids, g.micro_batch_size, g.micro_batch_tokens
-        )
+        """The step's micro-batches, built once and reused by the reference, old-log-prob
+        and every update pass of the same batch (under Ray each call receives its own
+        copy of the batch, so it is recognised by value); ``grpo_update`` drops them."""
+        key = (batch.split, batch.ids, batch.response_ids)
+        if self._step_batches is None or self._step_batches[0] != key:
+            g = self.cfg.grpo
+            plan = self._micro_batches(
+                batch.split, batch.ids, batch.response_ids, g.micro_batch_size, g.micro_batch_tokens
+            )
+            self._step_batches = (key, plan)
+        return self._step_batches[1]
 
     def _micro_batches(
         self,
