@@ -45,6 +45,9 @@ from r2dist.workers.train_engine import (
 
 log = logging.getLogger(__name__)
 
+# (rows of the step, loss weight: 0 for a dummy, the batch built on the CPU)
+MicroBatch = tuple[list[int], float, SequenceBatch]
+
 
 @dataclass
 class GRPOBatch:
@@ -117,7 +120,7 @@ class Learner:
         self._parks = cfg.ray.colocate and cfg.rollout.engine == "vllm"
         self._parked = False
         self._peaks: dict[str, float] = {}
-        self._step_batches: tuple[tuple, list[tuple[list[int], float, SequenceBatch]]] | None = None
+        self._step_batches: tuple[tuple, list[MicroBatch]] | None = None
 
     @property
     def device(self) -> torch.device:
@@ -231,7 +234,7 @@ class Learner:
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
         return {**sum_over_ranks(sums, self.world_size), **self._step("grpo")}
 
-    def _grpo_micro_batches(self, batch: GRPOBatch) -> list[tuple[list[int], float, SequenceBatch]]:
+    def _grpo_micro_batches(self, batch: GRPOBatch) -> list[MicroBatch]:
         """The step's micro-batches, built once and reused by the reference, old-log-prob
         and every update pass of the same batch (under Ray each call receives its own
         copy of the batch, so it is recognised by value); ``grpo_update`` drops them."""
@@ -251,7 +254,7 @@ class Learner:
         responses: Sequence[Sequence[int]],
         rows: int,
         tokens: int,
-    ) -> list[tuple[list[int], float, SequenceBatch]]:
+    ) -> list[MicroBatch]:
         """This rank's micro-batches of a step: (rows, loss weight, batch on the CPU).
 
         Every rank encodes the whole step's prompts: the plan needs every row's
