@@ -113,10 +113,10 @@ def test_hf_engine_generates_on_its_model_device(world, monkeypatch):
     worker = RolloutWorker(cfg, model, splits)
     engine_model = worker.engine.model.to(META)
 
-    def generate(**kwargs):
+    def forward(**kwargs):  # the shared prefill, the engine's first call of the model
         _on_meta([v for v in kwargs.values() if isinstance(v, torch.Tensor)])
-        raise ReachedOnDevice("generate")
+        raise ReachedOnDevice("prefill")
 
-    monkeypatch.setattr(engine_model, "generate", generate)
+    monkeypatch.setattr(engine_model, "forward", forward)
     with pytest.raises(ReachedOnDevice):
         worker.generate("train", IDS[:2], 2, SamplingParams(max_new_tokens=4, seed=0))

@@ -14,7 +14,7 @@ from r2dist.algo.logprobs import (
     entropy_from_logits,
     token_logprobs,
 )
-from r2dist.algo.registry import select
+from r2dist.algo.lookup import select
 from r2dist.algo.sft_loss import sft_loss
 
 __all__ = [

@@ -6,9 +6,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import torch
-from transformers import PreTrainedModel
+from transformers import Cache, PreTrainedModel
 
-from r2dist.models.batching import generation_inputs
+from r2dist.models.batching import GenerationInputs, generation_inputs
 from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
 from r2dist.rollout.base import Generation, SamplingParams
 from r2dist.rollout.vllm_inputs import stop_token_ids
@@ -17,7 +17,8 @@ from r2dist.sync.receivers import Receiver, receiver_for
 
 
 class HFRolloutEngine:
-    """Generates in chunks of at most ``max_batch`` rows, G copies per prompt.
+    """Generates in chunks of at most ``max_batch`` rows, G samples per prompt from one
+    prefill of it (its KV cache repeated G times): the same draws as G copies.
 
     The sampler is the one the learner models and vLLM runs: tokens drawn from
     softmax(logits / temperature) (the learner's log-probs, KL and entropy use the
@@ -54,41 +55,79 @@ class HFRolloutEngine:
     def generate(
         self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
-        rows = [p for p in prompts for _ in range(n)]
         # Seeded per call so that a resumed run samples what the uninterrupted one did.
         generator_state = torch.random.get_rng_state()
         torch.manual_seed(params.seed)
+        per_chunk = max(1, self.max_batch // n)  # prompts whose n samples fit max_batch rows
         try:
             flat: list[Generation] = []
-            for start in range(0, len(rows), self.max_batch):
-                flat.extend(self._generate_chunk(rows[start : start + self.max_batch], params))
+            for start in range(0, len(prompts), per_chunk):
+                flat.extend(self._generate_chunk(prompts[start : start + per_chunk], n, params))
         finally:
             torch.random.set_rng_state(generator_state)
         return [flat[i * n : (i + 1) * n] for i in range(len(prompts))]
 
     def _generate_chunk(
-        self, rows: Sequence[EncodedPrompt], params: SamplingParams
+        self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
     ) -> list[Generation]:
+        """n samples of each prompt, rows prompt-major, from one prefill per prompt."""
         proc = self.processor
-        inputs = generation_inputs(rows, proc.pad_token_id).to(self.model.device)
+        inputs = generation_inputs(prompts, proc.pad_token_id).to(self.model.device)
         out = self.model.generate(
-            **inputs.as_kwargs(),
+            input_ids=inputs.input_ids.repeat_interleave(n, dim=0),
+            attention_mask=inputs.attention_mask.repeat_interleave(n, dim=0),
+            past_key_values=self._shared_prefill(inputs, n),
             max_new_tokens=params.max_new_tokens,
             eos_token_id=self.stop_ids,
             pad_token_id=proc.pad_token_id,
             suppress_tokens=proc.banned_token_ids,
             repetition_penalty=1.0,
+            output_scores=True,
+            return_dict_in_generate=True,
             **_sampling(params),
         )
-        new_tokens = out[:, inputs.input_ids.shape[1] :].tolist()
-        return [self._to_generation(ids) for ids in new_tokens]
+        new_tokens = out.sequences[:, inputs.input_ids.shape[1] :]
+        logprobs = _sampled_logprobs(out.scores, new_tokens)
+        return [
+            self._to_generation(ids, lps)
+            for ids, lps in zip(new_tokens.tolist(), logprobs.tolist(), strict=True)
+        ]
 
-    def _to_generation(self, ids: list[int]) -> Generation:
+    def _shared_prefill(self, inputs: GenerationInputs, n: int) -> Cache:
+        """The KV cache of every prompt token but the last, computed once per prompt (the
+        image and the text through the model once) and repeated for its n samples.
+
+        ``generate`` then runs the uncached last token as its first step, so it samples
+        from the logits a prefill of n copies would give, drawing from the generator in
+        the same order. Positions are the ones ``generate`` gives a prompt without
+        ``mm_token_type_ids``: counted along the left-padded mask, alike in the three
+        rotary sections; the model's cached rotary offsets are cleared so that
+        ``generate`` derives them for the n x prompts rows.
+        """
+        mask = inputs.attention_mask[:, :-1]
+        text = (mask.cumsum(-1) - 1).masked_fill(mask == 0, 1)
+        positions = torch.cat([text[None], text[None].expand(3, -1, -1)])
+        out = self.model(
+            input_ids=inputs.input_ids[:, :-1],
+            attention_mask=mask,
+            pixel_values=inputs.pixel_values,
+            image_grid_thw=inputs.image_grid_thw,
+            position_ids=positions,
+            use_cache=True,
+            logits_to_keep=1,
+        )
+        cache = out.past_key_values
+        cache.batch_repeat_interleave(n)
+        self.model.model.rope_deltas = None
+        return cache
+
+    def _to_generation(self, ids: list[int], logprobs: list[float]) -> Generation:
         """Cut after the first stop token (what follows it is padding)."""
         end = next((i for i, tok in enumerate(ids) if tok in self.stop_ids), None)
         if end is not None:
-            ids = ids[: end + 1]
-        return Generation(ids, self.processor.decode(ids), end is not None)
+            ids, logprobs = ids[: end + 1], logprobs[: end + 1]
+        text = self.processor.decode(ids)
+        return Generation(ids, text, end is not None, logprobs, self.weight_version)
 
     # ----------------------------------------------------------------- weight sync
 
@@ -130,6 +169,13 @@ class HFRolloutEngine:
         with torch.no_grad():
             self.model.load_state_dict(named, strict=False)
         self._loaded |= set(named)
+
+
+def _sampled_logprobs(scores: Sequence[torch.Tensor], tokens: torch.Tensor) -> torch.Tensor:
+    """[rows, steps] log p of each sampled token under the scores it was drawn from
+    (HF's processed scores: temperature, top_p and the suppressed tokens applied)."""
+    steps = torch.stack([s.float().log_softmax(-1) for s in scores], dim=1)
+    return steps.gather(-1, tokens[:, : steps.shape[1], None]).squeeze(-1).cpu()
 
 
 def _sampling(params: SamplingParams) -> dict[str, Any]:

@@ -1,7 +1,8 @@
 """Metric names, in one place so the trainer, the charts and the tests agree.
 
 Families follow verl's (``actor/*``, ``timing_s/*``, ``perf/*``); the reward
-terms are those of docs/method.md §4.
+names come from the step's RewardBatch (its scores and whatever terms the reward
+function gives, docs/method.md §4), so they are not listed here.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ SFT_GRAD_NORM = "sft/grad_norm"
 SFT_LR = "sft/lr"
 
 # Rewards of the sampled responses.
-REWARD_TERMS = ("total", "format", "r_acc", "r_pos", "r_ste", "r_vel", "r_tem")
+REWARD_VALID_RATE = "reward/valid_rate"  # answers whose lenient parse succeeded
 REWARD_GROUP_STD = "reward/group_std/mean"  # mean over groups of the std of r within a group
 REWARD_FRAC_ZERO_STD = "reward/frac_zero_std"  # groups whose rewards are all equal (no signal)
 REWARD_FAILED_CHUNKS = "reward/failed_chunks"  # reward calls that timed out or raised, so far
@@ -34,8 +35,18 @@ RESPONSE_LENGTH_MEAN = "response_length/mean"
 RESPONSE_LENGTH_MAX = "response_length/max"
 RESPONSE_LENGTH_CLIP_RATIO = "response_length/clip_ratio"  # responses cut at max_new_tokens
 
-# Wall time of each phase of one GRPO step (the controller's named calls).
-TIMING_PHASES = ("rollout", "reward", "ref", "update", "sync", "step")
+# Wall time of each phase of one GRPO step (the controller's named calls). rollout is
+# the workers' generation time; rollout_wait the learner's wait for the batch;
+# learner_wait the rollout workers' idle time in the step.
+TIMING_PHASES = ("rollout", "rollout_wait", "learner_wait", "reward", "ref", "update", "sync", "step")
+
+# Asynchronous actor-learner (algorithm.max_staleness; docs/ray.md).
+ASYNC_STALENESS_MEAN = "async/staleness_mean"  # learner version - sampling version
+ASYNC_STALENESS_MAX = "async/staleness_max"
+ASYNC_DROPPED_BATCHES = "async/dropped_batches"  # too stale to train on, so far
+ASYNC_ROLLOUT_IDLE = "async/rollout_idle_ratio"  # learner_wait / step
+ASYNC_LEARNER_IDLE = "async/learner_idle_ratio"  # 1 - (ref + update) / step
+ACTOR_BEHAVIOUR_WEIGHT = "actor/behaviour_weight"  # mean pi_prox / pi_behaviour (stale batches)
 
 PERF_TOKENS_PER_S = "perf/tokens_per_s"
 
@@ -44,11 +55,11 @@ SAMPLES_TABLE = "samples/responses"
 BEV_PLOTS = "eval/bev"
 
 
-def reward_mean(term: str) -> str:
-    """``reward/<term>/mean`` for a term of ``REWARD_TERMS``."""
-    if term not in REWARD_TERMS:
-        raise KeyError(f"unknown reward term '{term}'; known: {', '.join(REWARD_TERMS)}")
-    return f"reward/{term}/mean"
+def reward_mean(name: str) -> str:
+    """``reward/<name>/mean`` for a score or term of a RewardBatch (an identifier)."""
+    if not name.isidentifier():
+        raise KeyError(f"reward name {name!r} is not an identifier")
+    return f"reward/{name}/mean"
 
 
 def timing(phase: str) -> str:

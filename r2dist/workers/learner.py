@@ -51,11 +51,16 @@ MicroBatch = tuple[list[int], float, SequenceBatch]
 
 @dataclass
 class GRPOBatch:
-    """N = prompts x G responses, prompt-major. ``response_ids[i]`` answers sample ``ids[i]``."""
+    """N = prompts x G responses, prompt-major. ``response_ids[i]`` answers sample ``ids[i]``.
+
+    ``behaviour_logprobs[i]``: the rollout engine's log p of each token of response i,
+    given when the batch is stale (max_staleness > 0) for the decoupled objective.
+    """
 
     split: str
     ids: list[str]
     response_ids: list[list[int]]
+    behaviour_logprobs: list[list[float]] | None = None
 
 
 def build_train_engine(cfg: Config, model, spec: OptimSpec) -> TrainEngine:
@@ -218,9 +223,11 @@ class Learner:
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             old = logp.detach() if old_logp is None else _scatter([old_logp[i] for i in rows], mask)
             ref = _scatter([ref_logp[i] for i in rows], mask) if ref_logp else None
+            behaviour = _behaviour(batch, rows, mask)
             loss, parts = grpo_loss(
                 logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
                 norm_length=self._norm_length(), global_num_seqs=n, global_num_tokens=num_tokens,
+                behaviour_logp=behaviour,
             )
             loss = loss * keep
             if not all_finite(loss, self.world_size):
@@ -367,6 +374,13 @@ class Learner:
         per_step = self.cfg.algorithm.num_iterations if self.stage == "grpo" else 1
         for _ in range(saved_stage_step(path) * per_step):
             self.engine.scheduler.step()
+
+
+def _behaviour(batch: GRPOBatch, rows: list[int], mask: torch.Tensor) -> torch.Tensor | None:
+    """The engine's log-probs of ``rows`` in the [N, R] response layout, if the batch has them."""
+    if batch.behaviour_logprobs is None:
+        return None
+    return _scatter([torch.tensor(batch.behaviour_logprobs[i]) for i in rows], mask)
 
 
 def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:
