@@ -16,17 +16,16 @@ from pathlib import Path
 import torch
 
 from r2dist.algo import (
-    entropy_from_logits,
+    chunked_entropy,
+    chunked_logprobs,
     grpo_loss,
     sft_loss,
-    token_logprobs,
 )
 from r2dist.config import Config
 from r2dist.models.batching import SequenceBatch, sequence_batch
 from r2dist.models.loading import load_model, load_policy, load_processor
 from r2dist.workers.distributed import (
     all_finite,
-    micro_slices,
     rows_or_dummy,
     saved_stage_step,
     sharded_reference,
@@ -34,6 +33,7 @@ from r2dist.workers.distributed import (
     sum_over_ranks,
     zero3_model_context,
 )
+from r2dist.workers.micro_batches import micro_batches
 from r2dist.workers.sample_store import SampleStore
 from r2dist.workers.train_engine import (
     DeepSpeedTrainEngine,
@@ -44,6 +44,9 @@ from r2dist.workers.train_engine import (
 )
 
 log = logging.getLogger(__name__)
+
+# (rows of the step, loss weight: 0 for a dummy, the batch built on the CPU)
+MicroBatch = tuple[list[int], float, SequenceBatch]
 
 
 @dataclass
@@ -125,6 +128,7 @@ class Learner:
         self._parks = cfg.ray.colocate and cfg.rollout.engine == "vllm"
         self._parked = False
         self._peaks: dict[str, float] = {}
+        self._step_batches: tuple[tuple, list[MicroBatch]] | None = None
 
     @property
     def device(self) -> torch.device:
@@ -139,15 +143,15 @@ class Learner:
         samples = self.store.samples(split, ids)
         tok = self.store.processor
         responses = [tok.encode_response(self.store.sft_target(s)) for s in samples]
-        total_tokens = sum(len(r) for r in responses)  # the whole batch's sft_num_tokens
+        total_tokens = sum(len(r) for r in responses)  # the whole batch's, every rank
         loss_sum = 0.0
-        micro_size = self.cfg.sft.micro_batch_size
-        for rows in micro_slices(len(ids), micro_size, self.rank, self.world_size):
-            rows, keep = rows_or_dummy(rows)
-            prompts = self.store.encode(split, ids[rows])
-            micro = sequence_batch(prompts, responses[rows], self.pad_id, self.device)
+        sft = self.cfg.sft
+        plan = self._micro_batches(split, ids, responses, sft.micro_batch_size, sft.micro_batch_tokens)
+        for _, keep, micro in plan:
+            micro = micro.to(self.device)
             logits = self.engine(**micro.model_kwargs()).logits
-            loss = sft_loss(logits, _labels(micro), global_num_tokens=total_tokens) * keep
+            logp = chunked_logprobs(logits, micro.response_ids, 1.0, self._chunk)
+            loss = sft_loss(logp, micro.response_mask, global_num_tokens=total_tokens) * keep
             if not all_finite(loss, self.world_size):
                 return self._skip_loss("sft", loss)
             # DeepSpeed averages gradients over ranks; each rank's loss is a share of the sum.
@@ -167,18 +171,17 @@ class Learner:
         if model is None:
             return []
         self._unpark()
-        out: list[torch.Tensor] = []
-        micro_size = self.cfg.grpo.micro_batch_size
-        for rows in micro_slices(len(batch.ids), micro_size, self.rank, self.world_size):
-            rows, keep = rows_or_dummy(rows)
-            prompts = self.store.encode(batch.split, batch.ids[rows])
-            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
-            logp = _target_logprobs(model(**micro.model_kwargs()).logits, micro, self._temperature)
+        by_row: dict[int, torch.Tensor] = {}
+        for rows, keep, micro in self._grpo_micro_batches(batch):
+            micro = micro.to(self.device)
+            logits = model(**micro.model_kwargs()).logits
+            logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
-                out.extend(logp[i][micro.target_mask[i]].cpu() for i in range(micro.num_rows))
+                mask = micro.response_mask
+                by_row.update((row, logp[i][mask[i]].cpu()) for i, row in enumerate(rows))
         self._peaks.update(self._memory_peaks("ref" if reference else "old"))
-        return out
+        return [by_row[row] for row in sorted(by_row)]  # this rank's rows, in row order
 
     def grpo_update(
         self,
@@ -201,6 +204,7 @@ class Learner:
         stats: dict[str, float] = {}
         for _ in range(self.cfg.algorithm.num_iterations):
             stats = self._grpo_iteration(batch, old_logp, ref_logp, advantages)
+        self._step_batches = None  # the batch is done: free its pixels
         peaks, self._peaks = {**self._peaks, **self._memory_peaks("update")}, {}
         return {**stats, **peaks}
 
@@ -215,15 +219,13 @@ class Learner:
         n = len(batch.ids)
         num_tokens = sum(len(r) for r in batch.response_ids)
         sums: dict[str, float] = {}
-        for rows in micro_slices(n, self.cfg.grpo.micro_batch_size, self.rank, self.world_size):
-            rows, keep = rows_or_dummy(rows)
-            prompts = self.store.encode(batch.split, batch.ids[rows])
-            micro = sequence_batch(prompts, batch.response_ids[rows], self.pad_id, self.device)
-            mask = micro.target_mask
+        for rows, keep, micro in self._grpo_micro_batches(batch):
+            micro = micro.to(self.device)
+            mask = micro.response_mask
             logits = self.engine(**micro.model_kwargs()).logits
-            logp = _target_logprobs(logits, micro, self._temperature)
-            old = logp.detach() if old_logp is None else _scatter(old_logp[rows], mask)
-            ref = _scatter(ref_logp[rows], mask) if ref_logp else None
+            logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
+            old = logp.detach() if old_logp is None else _scatter([old_logp[i] for i in rows], mask)
+            ref = _scatter([ref_logp[i] for i in rows], mask) if ref_logp else None
             behaviour = _behaviour(batch, rows, mask)
             loss, parts = grpo_loss(
                 logp, old, ref, advantages[rows], mask, self.cfg.algorithm,
@@ -235,19 +237,57 @@ class Learner:
                 return self._skip_loss("grpo", loss)
             self.engine.backward(loss * self.world_size)
             weight = keep * int(mask.sum()) / max(num_tokens, 1)
-            with torch.no_grad():
-                entropy = entropy_from_logits(logits[:, :-1][mask], self._temperature).mean()
+            entropy = chunked_entropy(logits, self._temperature, self._chunk)[mask].mean()
             parts = {**parts, "entropy": entropy}
             for key, value in parts.items():
                 sums[key] = sums.get(key, 0.0) + float(value) * weight
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
         return {**sum_over_ranks(sums, self.world_size), **self._step("grpo")}
 
+    def _grpo_micro_batches(self, batch: GRPOBatch) -> list[MicroBatch]:
+        """The step's micro-batches, built once and reused by the reference, old-log-prob
+        and every update pass of the same batch (under Ray each call receives its own
+        copy of the batch, so it is recognised by value); ``grpo_update`` drops them."""
+        key = (batch.split, batch.ids, batch.response_ids)
+        if self._step_batches is None or self._step_batches[0] != key:
+            g = self.cfg.grpo
+            plan = self._micro_batches(
+                batch.split, batch.ids, batch.response_ids, g.micro_batch_size, g.micro_batch_tokens
+            )
+            self._step_batches = (key, plan)
+        return self._step_batches[1]
+
+    def _micro_batches(
+        self,
+        split: str,
+        ids: Sequence[str],
+        responses: Sequence[Sequence[int]],
+        rows: int,
+        tokens: int,
+    ) -> list[MicroBatch]:
+        """This rank's micro-batches of a step: (rows, loss weight, batch on the CPU).
+
+        Every rank encodes the whole step's prompts: the plan needs every row's
+        length (``r2dist.workers.micro_batches``); the store caches each prompt.
+        """
+        prompts = self.store.encode(split, ids)
+        lengths = [len(p.input_ids) + len(r) for p, r in zip(prompts, responses, strict=True)]
+        out = []
+        for plan_rows in micro_batches(lengths, self.rank, self.world_size, rows, tokens):
+            picked, keep = rows_or_dummy(plan_rows)
+            micro = sequence_batch([prompts[i] for i in picked], [responses[i] for i in picked], self.pad_id)
+            out.append((picked, keep, micro))
+        return out
+
     @property
     def _temperature(self) -> float:
         """The sampling temperature: every log-prob the loss and the KL read, and the
         entropy, are of softmax(logits / T), the distribution responses came from."""
         return self.cfg.rollout.temperature
+
+    @property
+    def _chunk(self) -> int:
+        return self.cfg.learner.logprob_chunk
 
     def _norm_length(self) -> int:
         return self.cfg.algorithm.norm_length or self.cfg.rollout.max_new_tokens
@@ -339,29 +379,15 @@ class Learner:
             self.engine.scheduler.step()
 
 
-def _labels(batch: SequenceBatch) -> torch.Tensor:
-    """[N, L] labels with -100 everywhere but response tokens (sft_loss shifts them)."""
-    labels = torch.full_like(batch.input_ids, -100)
-    labels[:, 1:] = torch.where(batch.target_mask, batch.input_ids[:, 1:], -100)
-    return labels
-
-
-def _target_logprobs(
-    logits: torch.Tensor, batch: SequenceBatch, temperature: float
-) -> torch.Tensor:
-    """[N, L-1]: log p(input_ids[:, t+1]) from logits[:, t] / temperature."""
-    return token_logprobs(logits[:, :-1], batch.input_ids[:, 1:], temperature)
-
-
-def _behaviour(batch: GRPOBatch, rows: slice, mask: torch.Tensor) -> torch.Tensor | None:
-    """The engine's log-probs of ``rows`` in the [N, L-1] target layout, if the batch has them."""
+def _behaviour(batch: GRPOBatch, rows: list[int], mask: torch.Tensor) -> torch.Tensor | None:
+    """The engine's log-probs of ``rows`` in the [N, R] response layout, if the batch has them."""
     if batch.behaviour_logprobs is None:
         return None
-    return _scatter([torch.tensor(lp) for lp in batch.behaviour_logprobs[rows]], mask)
+    return _scatter([torch.tensor(batch.behaviour_logprobs[i]) for i in rows], mask)
 
 
 def _scatter(values: Sequence[torch.Tensor], mask: torch.Tensor) -> torch.Tensor:
-    """Place per-response token values back into the [N, L-1] target layout (on the
+    """Place per-response token values back into the [N, R] response layout (on the
     mask's device: the learner's)."""
     out = torch.zeros(mask.shape, dtype=torch.float32, device=mask.device)
     out[mask] = torch.cat(list(values)).to(mask.device, torch.float32)
