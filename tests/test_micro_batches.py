@@ -14,7 +14,7 @@ from ray_fixtures import build_world, tiny_config
 import r2dist.workers.learner as learner_module
 from r2dist.models.batching import sequence_batch
 from r2dist.workers.distributed import rows_or_dummy, shard
-from r2dist.workers.learner import GRPOBatch, Learner
+from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
 from r2dist.workers.micro_batches import micro_batches, token_shard
 
 LENGTHS = st.lists(st.integers(1, 300), min_size=0, max_size=80)
@@ -88,7 +88,7 @@ def learner_with(world, stage: str, backend: str, rows: int, tokens: int) -> Lea
     root, splits, model = world
     plan = {"micro_batch_size": rows, "micro_batch_tokens": tokens}
     cfg = tiny_config(root, learner={"backend": backend}, grpo=plan, sft={**plan, "batch_size": 4})
-    return Learner(cfg, stage, model, splits, ref_path=model if stage == "grpo" else None)
+    return Learner(cfg, LearnerSpec(stage, model, splits, ref_path=model if stage == "grpo" else None))
 
 
 def test_a_token_budget_packs_several_rows_per_forward(world):

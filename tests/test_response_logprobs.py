@@ -12,7 +12,7 @@ from ray_fixtures import build_world, tiny_config
 from r2dist.algo import grpo_loss, token_logprobs
 from r2dist.models.batching import sequence_batch
 from r2dist.models.loading import load_policy
-from r2dist.workers.learner import GRPOBatch, Learner
+from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
 
 IDS = ["s0", "s1", "s2"]
 BATCH = GRPOBatch("train", IDS, [[120, 130, 140, 7], [150, 160], [170, 180, 190]])
@@ -36,7 +36,7 @@ def make_learner(world, stage: str, backend: str) -> Learner:
         grpo={"micro_batch_size": 1},
         sft={"micro_batch_size": 1, "batch_size": 3},
     )
-    return Learner(cfg, stage, model, splits, ref_path=model if stage == "grpo" else None)
+    return Learner(cfg, LearnerSpec(stage, model, splits, ref_path=model if stage == "grpo" else None))
 
 
 def full_logits_batch(learner: Learner, model_dir, responses):
