@@ -73,10 +73,10 @@ def test_policy_old_and_reference_logprobs_and_entropy_are_tempered(world):
     stats = learner.grpo_update(
         BATCH, [p.cpu() for p in policy], [u.cpu() for u in untempered], ADVANTAGES
     )
-    assert stats["ratio_mean"] == pytest.approx(1.0, abs=1e-5)
-    assert stats["entropy"] == pytest.approx(float(entropy.mean()), abs=1e-5)
+    assert stats.ratio_mean == pytest.approx(1.0, abs=1e-5)
+    assert stats.entropy == pytest.approx(float(entropy.mean()), abs=1e-5)
     kl = kl_penalty(torch.cat(policy), torch.cat(untempered), "k3").mean()
-    assert kl > 1e-3 and stats["kl"] == pytest.approx(float(kl), rel=1e-4)
+    assert kl > 1e-3 and stats.kl == pytest.approx(float(kl), rel=1e-4)
 
 
 @pytest.mark.parametrize("backend", ["torch", "deepspeed"])
@@ -87,7 +87,7 @@ def test_a_non_finite_gradient_norm_is_a_counted_skip(world, backend, monkeypatc
     # A finite loss whose gradients overflow: only the engine's norm check can see it.
     monkeypatch.setattr(learner.engine, "backward", lambda loss: backward(loss * math.inf))
     stats = learner.grpo_update(BATCH, None, learner.logprobs(BATCH, reference=True), ADVANTAGES)
-    assert stats["skipped"] == 1.0 and learner.skipped_steps == 1
+    assert stats.skipped and learner.skipped_steps == 1
     assert learner.engine.current_lr() == pytest.approx(
         learner.spec.lr * lr_factor(learner.spec, 1)
     )
@@ -99,7 +99,7 @@ def test_sft_counts_a_non_finite_gradient_norm(world, monkeypatch):
     learner = make_learner(world, stage="sft")
     backward = learner.engine.backward
     monkeypatch.setattr(learner.engine, "backward", lambda loss: backward(loss * math.inf))
-    assert learner.sft_step("train", IDS)["skipped"] == 1.0 and learner.skipped_steps == 1
+    assert learner.sft_step("train", IDS).skipped and learner.skipped_steps == 1
 
 
 def test_a_skipped_iteration_keeps_the_others_and_the_schedule(world, monkeypatch):
@@ -119,7 +119,7 @@ def test_a_skipped_iteration_keeps_the_others_and_the_schedule(world, monkeypatc
     stats = learner.grpo_update(BATCH, old, ref, ADVANTAGES)
     # Iteration 1 skipped, iteration 2 still stepped: two schedule steps of the four
     # (2 GRPO steps x 2 iterations) that stage_optim_spec and resume count.
-    assert len(calls) == 2 and learner.skipped_steps == 1 and "skipped" not in stats
+    assert len(calls) == 2 and learner.skipped_steps == 1 and not stats.skipped
     assert learner.engine.scheduler.last_epoch == 2
     assert learner.engine.current_lr() == pytest.approx(
         learner.spec.lr * lr_factor(learner.spec, 2)

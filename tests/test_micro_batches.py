@@ -109,13 +109,13 @@ def test_token_budget_gives_the_fixed_micro_batch_loss_and_gradient(world, backe
     a = fixed.grpo_update(BATCH, None, ref, ADVANTAGES)
     b = packed.grpo_update(BATCH, None, ref, ADVANTAGES)
     for key in ("loss", "grad_norm", "kl", "entropy", "pg_loss"):
-        assert b[key] == pytest.approx(a[key], rel=1e-5, abs=1e-8), key
+        assert getattr(b, key) == pytest.approx(getattr(a, key), rel=1e-5, abs=1e-8), key
 
 
 def test_sft_token_budget_gives_the_fixed_micro_batch_loss_and_gradient(world):
     a = learner_with(world, "sft", "torch", 1, 0).sft_step("train", IDS)
     b = learner_with(world, "sft", "torch", 1, 10_000).sft_step("train", IDS)  # one forward, not 4
-    assert (b["loss"], b["grad_norm"]) == pytest.approx((a["loss"], a["grad_norm"]), rel=1e-5)
+    assert (b.loss, b.grad_norm) == pytest.approx((a.loss, a.grad_norm), rel=1e-5)
 
 
 def test_a_step_builds_its_micro_batches_once_for_every_pass(world, monkeypatch):

@@ -90,11 +90,10 @@ def test_two_zero3_ranks_train_like_one(one_rank, two_ranks):
     two = two_ranks.trained
     for step in ("sft", "grpo", "one_row"):  # one_row: rank 1 has no rows and runs a dummy forward
         for key in ("loss", "grad_norm", "kl", "pg_loss", "entropy"):
-            if key in one_rank[step]:
-                assert two[step][key] == pytest.approx(one_rank[step][key], rel=1e-5, abs=1e-7), (
-                    step,
-                    key,
-                )
+            expected = getattr(one_rank[step], key, None)  # SFT has no kl, pg_loss, entropy
+            if expected is not None:
+                got = getattr(two[step], key)
+                assert got == pytest.approx(expected, rel=1e-5, abs=1e-7), (step, key)
     for a, b in zip(one_rank["grpo_logp"], two["grpo_logp"], strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
     assert one_rank["weights"].keys() == two["weights"].keys()
@@ -201,8 +200,8 @@ def test_checkpoints_resume_across_runtimes(cluster, world, tmp_path, caplog):
     same = runtime.learner("sft", ckpt)
     same.load_state(ckpt)
     got = same.sft_step("train", IDS[1:5])
-    assert got["loss"] == pytest.approx(expected["loss"], rel=1e-6)
-    assert got["grad_norm"] == pytest.approx(expected["grad_norm"], rel=1e-5)
+    assert got.loss == pytest.approx(expected.loss, rel=1e-6)
+    assert got.grad_norm == pytest.approx(expected.grad_norm, rel=1e-5)
     for key, value in same.full_weights().items():  # Adam's moments came along
         torch.testing.assert_close(value, expected_weights[key], rtol=1e-5, atol=1e-7)
     runtime.shutdown()
@@ -211,8 +210,8 @@ def test_checkpoints_resume_across_runtimes(cluster, world, tmp_path, caplog):
     other = runtime.learner("sft", ckpt)
     other.load_state(ckpt)  # 1-rank optimizer state, 2 ranks: weights only
     got = other.sft_step("train", IDS[1:5])
-    assert got["loss"] == pytest.approx(expected["loss"], rel=1e-5)  # the same weights
-    assert got["lr"] == pytest.approx(expected["lr"])  # the schedule went on from step 1
+    assert got.loss == pytest.approx(expected.loss, rel=1e-5)  # the same weights
+    assert got.lr == pytest.approx(expected.lr)  # the schedule went on from step 1
     ckpt2 = tmp_path / "ray2"
     other.save(ckpt2)
     mark_complete(ckpt2, TrainerState("sft", 2, 2))

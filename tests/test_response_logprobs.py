@@ -73,9 +73,9 @@ def test_grpo_update_loss_and_gradient_equal_the_full_logit_ones(world, backend)
     )  # fmt: skip
     loss.backward()
     stats = learner.grpo_update(BATCH, None, ref, ADVANTAGES)
-    assert stats["loss"] == pytest.approx(float(loss), rel=1e-5, abs=1e-7)
-    assert stats["kl"] == pytest.approx(float(parts["kl"]), rel=1e-4, abs=1e-8)
-    assert stats["grad_norm"] == pytest.approx(grad_norm(model), rel=1e-4)
+    assert stats.loss == pytest.approx(float(loss), rel=1e-5, abs=1e-7)
+    assert stats.kl == pytest.approx(float(parts["kl"]), rel=1e-4, abs=1e-8)
+    assert stats.grad_norm == pytest.approx(grad_norm(model), rel=1e-4)
 
 
 @pytest.mark.parametrize("backend", ["torch", "deepspeed"])
@@ -90,6 +90,6 @@ def test_sft_loss_and_gradient_equal_full_logit_cross_entropy(world, backend):
     loss = F.cross_entropy(logits[mask], targets[mask])  # untempered, as SFT is
     loss.backward()
     stats = learner.sft_step("train", IDS)
-    assert stats["tokens"] == int(mask.sum())
-    assert stats["loss"] == pytest.approx(float(loss), rel=1e-5)
-    assert stats["grad_norm"] == pytest.approx(grad_norm(model), rel=1e-4)
+    assert stats.tokens == int(mask.sum())
+    assert stats.loss == pytest.approx(float(loss), rel=1e-5)
+    assert stats.grad_norm == pytest.approx(grad_norm(model), rel=1e-4)

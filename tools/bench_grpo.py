@@ -571,9 +571,9 @@ def check_same_loss(setup: Setup, processor) -> tuple[dict[str, float], tuple[in
         ref = side.learner.logprobs(batch, reference=True)
         stats = side.learner.grpo_update(batch, None, ref, clock.advantages)
     check = {
-        "r2dist_loss": stats["loss"],
+        "r2dist_loss": stats.loss,
         "trl_loss": clock.loss,
-        "r2dist_grad_norm": stats["grad_norm"],
+        "r2dist_grad_norm": stats.grad_norm,
         "trl_grad_norm": clock.grad_norm,
     }
     same_loss = abs(check["r2dist_loss"] - check["trl_loss"]) <= 1e-6 + 1e-4 * abs(clock.loss)

@@ -35,6 +35,7 @@ tiny model, under a minute on 2 cores) to test the script itself.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import importlib
 import importlib.metadata
@@ -493,7 +494,7 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
     n_sft = [0]
     with phases("sft_step", n_sft):
         sft_stats = learner.sft_step("train", sft_ids)
-        n_sft[0] = int(sft_stats.get("tokens", 0))
+        n_sft[0] = sft_stats.tokens
     devices = {
         "learner": str(getattr(learner, "device", next(learner.engine.model.parameters()).device)),
         "learner_reference": str(next(learner.reference.parameters()).device)
@@ -508,8 +509,8 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
             sum(len(p.input_ids) for p in learner.store.encode("train", ids)) / len(ids), 1
         ),
         "devices": devices,
-        "grpo_update": grpo_stats,
-        "sft_step": sft_stats,
+        "grpo_update": dataclasses.asdict(grpo_stats),
+        "sft_step": dataclasses.asdict(sft_stats),
         "logprob_abs_diff": {
             "engine_vs_learner": abs_diff(engine_before, learner_before, torch),
             "update_moved": abs_diff(learner_after, learner_before, torch),
@@ -597,7 +598,7 @@ def verdict(result: dict, args, phases: Phases, total_s: float) -> dict:
         "losses_finite": all(
             math.isfinite(float(stats[k])) for k in ("loss", "grad_norm") if k in stats
         )
-        and "skipped" not in stats,
+        and not any(result["measure"][k]["skipped"] for k in ("grpo_update", "sft_step")),
         "engine_logprobs_agree": diff["engine_vs_learner"]["mean"] <= tol,
         "update_moves_logprobs": diff["update_moved"]["mean"] > tol,
         "synced_engine_agrees": diff["engine_vs_learner_after_sync"]["mean"] <= tol,

@@ -24,6 +24,7 @@ from r2dist.sync.senders import SenderSpec, WeightSender, make_sender
 
 if TYPE_CHECKING:
     from r2dist.workers.learner import LearnerSpec
+    from r2dist.workers.learner_stats import GRPOStats, SFTStats
     from r2dist.workers.rollout_worker import Rollouts
 
 
@@ -160,13 +161,13 @@ class LearnerActor:
 
     # ----------------------------------------------------------------- the Learner's methods
 
-    def sft_step(self, split: str, ids: Sequence[str]) -> dict[str, float]:
+    def sft_step(self, split: str, ids: Sequence[str]) -> SFTStats:
         return self.learner.sft_step(split, ids)
 
     def logprobs(self, batch, reference: bool) -> list[torch.Tensor]:
         return self.learner.logprobs(batch, reference)
 
-    def grpo_update(self, batch, old_logp, ref_logp, advantages) -> dict[str, float]:
+    def grpo_update(self, batch, old_logp, ref_logp, advantages) -> GRPOStats:
         return self.learner.grpo_update(batch, _rows(old_logp), _rows(ref_logp), advantages)
 
     def weights(self) -> dict[str, torch.Tensor] | None:

@@ -32,6 +32,7 @@ from r2dist.sync.senders import SenderSpec
 
 if TYPE_CHECKING:
     from r2dist.workers.learner import LearnerSpec
+    from r2dist.workers.learner_stats import GRPOStats, SFTStats
 
 DRAIN_S = 30.0  # after a failed transfer, how long the other ranks get to leave it
 
@@ -135,7 +136,7 @@ class LearnerGroup:
 
     # ----------------------------------------------------------------- the Learner's methods
 
-    def sft_step(self, split: str, ids: Sequence[str]) -> dict[str, float]:
+    def sft_step(self, split: str, ids: Sequence[str]) -> SFTStats:
         return self._call("sft_step", split, list(ids))[0]
 
     def logprobs(self, batch, reference: bool = False) -> ShardedRows:
@@ -144,7 +145,7 @@ class LearnerGroup:
         self._wait(refs)  # fail fast here, not later in grpo_update
         return ShardedRows(refs)
 
-    def grpo_update(self, batch, old_logp, ref_logp, advantages) -> dict[str, float]:
+    def grpo_update(self, batch, old_logp, ref_logp, advantages) -> GRPOStats:
         args = [_as_refs(old_logp), _as_refs(ref_logp), ray.put(advantages)]
         return self._call("grpo_update", self._batch_ref(batch), *args)[0]
 

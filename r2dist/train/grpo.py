@@ -17,6 +17,7 @@ from r2dist.train.rollout_queue import RolloutQueue, SampledBatch, load_inflight
 from r2dist.train.sft import save_checkpoint
 from r2dist.train.timing import PhaseTimer
 from r2dist.workers.learner import GRPOBatch
+from r2dist.workers.learner_stats import GRPOStats
 
 
 def grpo_step(
@@ -85,19 +86,19 @@ def async_metrics(step: int, sampled: SampledBatch, timer: PhaseTimer, dropped: 
     }
 
 
-def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict[str, float]:
+def step_metrics(cfg, stats: GRPOStats, scores, rewards, responses, timer, skipped) -> dict[str, float]:
     lengths = np.array([len(r.token_ids) for r in responses])
     means = scores.means()
     valid_rate = means.pop("valid_rate")
     out = {
-        keys.ACTOR_PG_LOSS: stats.get("pg_loss", float("nan")),
-        keys.ACTOR_KL: stats.get("kl", 0.0),
-        keys.ACTOR_CLIPFRAC: stats.get("clipfrac", 0.0),
-        keys.ACTOR_ENTROPY: stats.get("entropy", float("nan")),
-        keys.ACTOR_GRAD_NORM: stats.get("grad_norm", float("nan")),
-        keys.ACTOR_LR: stats["lr"],
+        keys.ACTOR_PG_LOSS: stats.pg_loss,
+        keys.ACTOR_KL: stats.kl if stats.kl is not None else 0.0,
+        keys.ACTOR_CLIPFRAC: stats.clipfrac,
+        keys.ACTOR_ENTROPY: stats.entropy,
+        keys.ACTOR_GRAD_NORM: stats.grad_norm,
+        keys.ACTOR_LR: stats.lr,
         keys.ACTOR_SKIPPED_NONFINITE: skipped,
-        **({keys.ACTOR_BEHAVIOUR_WEIGHT: stats["behaviour_weight"]} if "behaviour_weight" in stats else {}),
+        **({keys.ACTOR_BEHAVIOUR_WEIGHT: stats.behaviour_weight} if stats.behaviour_weight is not None else {}),
         **{keys.reward_mean(name): value for name, value in means.items()},
         keys.REWARD_VALID_RATE: valid_rate,
         **group_stats(rewards, cfg.rollout.group_size),
@@ -105,7 +106,7 @@ def step_metrics(cfg, stats, scores, rewards, responses, timer, skipped) -> dict
         keys.RESPONSE_LENGTH_MAX: float(lengths.max()),
         keys.RESPONSE_LENGTH_CLIP_RATIO: float(np.mean([not r.finished for r in responses])),
         **timer.as_metrics(),
-        **{k: v for k, v in stats.items() if k.startswith("perf/")},  # device memory, GPU only
+        **stats.memory_gb,  # device memory, GPU only
     }
     out[keys.PERF_TOKENS_PER_S] = float(lengths.sum()) / timer.seconds["step"]
     return out

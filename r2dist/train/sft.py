@@ -26,18 +26,18 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
             stats = learner.sft_step("train", step_ids(ids, cfg.sft.batch_size, cfg.seed, "sft", step))
             elapsed = time.perf_counter() - started
             metrics = {
-                keys.SFT_LOSS: stats.get("loss", float("nan")),
-                keys.SFT_GRAD_NORM: stats.get("grad_norm", float("nan")),
-                keys.SFT_LR: stats["lr"],
+                keys.SFT_LOSS: stats.loss,
+                keys.SFT_GRAD_NORM: stats.grad_norm,
+                keys.SFT_LR: stats.lr,
                 keys.ACTOR_SKIPPED_NONFINITE: learner.skipped_steps,
                 "timing_s/step": elapsed,
-                keys.PERF_TOKENS_PER_S: stats.get("tokens", 0.0) / elapsed,
-                **{k: v for k, v in stats.items() if k.startswith("perf/")},  # GPU memory
+                keys.PERF_TOKENS_PER_S: stats.tokens / elapsed,
+                **stats.memory_gb,  # GPU memory
             }
             global_step = ctx.global_step("sft", step + 1)
             if (step + 1) % cfg.logging.log_every == 0:
                 ctx.tracker.log(metrics, global_step)
-            bar.update(1, loss=metrics[keys.SFT_LOSS], lr=stats["lr"])
+            bar.update(1, loss=metrics[keys.SFT_LOSS], lr=stats.lr)
             if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.sft.steps:
                 save_checkpoint(ctx, learner, TrainerState("sft", step + 1, global_step))
     out = ctx.model_dir("sft")

@@ -7,6 +7,7 @@ micro-batch loss is normalised by the whole batch's counts.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Mapping, Sequence
@@ -33,6 +34,7 @@ from r2dist.workers.distributed import (
     sum_over_ranks,
     zero3_model_context,
 )
+from r2dist.workers.learner_stats import GRPOStats, SFTStats, StepStats
 from r2dist.workers.micro_batches import micro_batches
 from r2dist.workers.sample_store import SampleStore
 from r2dist.workers.train_engine import (
@@ -137,7 +139,7 @@ class Learner:
 
     # ----------------------------------------------------------------- SFT
 
-    def sft_step(self, split: str, ids: Sequence[str]) -> dict[str, float]:
+    def sft_step(self, split: str, ids: Sequence[str]) -> SFTStats:
         """One optimizer step of response-only cross-entropy over ``ids`` (this rank's rows)."""
         self._unpark()
         samples = self.store.samples(split, ids)
@@ -153,13 +155,13 @@ class Learner:
             logp = chunked_logprobs(logits, micro.response_ids, 1.0, self._chunk)
             loss = sft_loss(logp, micro.response_mask, global_num_tokens=total_tokens) * keep
             if not all_finite(loss, self.world_size):
-                return self._skip_loss("sft", loss)
+                return SFTStats.of(self._skip_loss("sft", loss), tokens=total_tokens)
             # DeepSpeed averages gradients over ranks; each rank's loss is a share of the sum.
             self.engine.backward(loss * self.world_size)
             loss_sum += float(loss.detach())
         loss_sum = sum_over_ranks({"loss": loss_sum}, self.world_size)["loss"]
-        stats = {"loss": loss_sum, **self._step("sft"), "tokens": float(total_tokens)}
-        return {**stats, **self._memory_peaks("sft")}
+        step = self._step("sft")
+        return SFTStats.of(step, loss=loss_sum, tokens=total_tokens, memory_gb=self._memory_peaks("sft"))
 
     # ----------------------------------------------------------------- GRPO
 
@@ -189,7 +191,7 @@ class Learner:
         old_logp: Sequence[torch.Tensor] | None,
         ref_logp: Sequence[torch.Tensor],
         advantages: torch.Tensor,
-    ) -> dict[str, float]:
+    ) -> GRPOStats:
         """``num_iterations`` optimizer steps on one rollout batch; stats of the last.
 
         ``old_logp`` and ``ref_logp`` hold every row of the batch; this rank trains on its own.
@@ -201,12 +203,11 @@ class Learner:
         """
         self._unpark()
         advantages = advantages.to(self.device)
-        stats: dict[str, float] = {}
         for _ in range(self.cfg.algorithm.num_iterations):
             stats = self._grpo_iteration(batch, old_logp, ref_logp, advantages)
         self._step_batches = None  # the batch is done: free its pixels
         peaks, self._peaks = {**self._peaks, **self._memory_peaks("update")}, {}
-        return {**stats, **peaks}
+        return dataclasses.replace(stats, memory_gb=peaks)
 
     def _grpo_iteration(
         self,
@@ -214,7 +215,7 @@ class Learner:
         old_logp: Sequence[torch.Tensor] | None,
         ref_logp: Sequence[torch.Tensor],
         advantages: torch.Tensor,
-    ) -> dict[str, float]:
+    ) -> GRPOStats:
         """One optimizer step (taken or skipped) over this rank's rows; token-weighted stats."""
         n = len(batch.ids)
         num_tokens = sum(len(r) for r in batch.response_ids)
@@ -234,7 +235,7 @@ class Learner:
             )
             loss = loss * keep
             if not all_finite(loss, self.world_size):
-                return self._skip_loss("grpo", loss)
+                return GRPOStats.of(self._skip_loss("grpo", loss))
             self.engine.backward(loss * self.world_size)
             weight = keep * int(mask.sum()) / max(num_tokens, 1)
             entropy = chunked_entropy(logits, self._temperature, self._chunk)[mask].mean()
@@ -242,7 +243,8 @@ class Learner:
             for key, value in parts.items():
                 sums[key] = sums.get(key, 0.0) + float(value) * weight
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
-        return {**sum_over_ranks(sums, self.world_size), **self._step("grpo")}
+        sums = sum_over_ranks(sums, self.world_size)
+        return GRPOStats.of(self._step("grpo"), **sums)
 
     def _grpo_micro_batches(self, batch: GRPOBatch) -> list[MicroBatch]:
         """The step's micro-batches, built once and reused by the reference, old-log-prob
@@ -292,22 +294,20 @@ class Learner:
     def _norm_length(self) -> int:
         return self.cfg.algorithm.norm_length or self.cfg.rollout.max_new_tokens
 
-    def _step(self, stage: str) -> dict[str, float]:
+    def _step(self, stage: str) -> StepStats:
         """The optimizer step; one the engine skipped (a non-finite gradient norm) is counted."""
         lr = self.engine.current_lr()
         result = self.engine.step()
-        stats = {"grad_norm": result.grad_norm, "lr": lr}
         if result.skipped:
             self._count_skip(stage, f"non-finite gradient norm ({result.grad_norm})")
-            stats["skipped"] = 1.0
-        return stats
+        return StepStats(lr, result.grad_norm, result.skipped)
 
-    def _skip_loss(self, stage: str, loss: torch.Tensor) -> dict[str, float]:
+    def _skip_loss(self, stage: str, loss: torch.Tensor) -> StepStats:
         """Skip this step before its update: a non-finite loss (on any rank)."""
         lr = self.engine.current_lr()
         self.engine.skip_step()
         self._count_skip(stage, f"non-finite loss ({float(loss)})")
-        return {"skipped": 1.0, "lr": lr}
+        return StepStats(lr, skipped=True)
 
     def _count_skip(self, stage: str, why: str) -> None:
         log.warning("%s: %s; skipping this optimizer step", stage, why)
