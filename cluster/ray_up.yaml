@@ -79,7 +79,7 @@ setup_commands:
   - pip install --no-deps -e ~/r2dist
   - >-
     pip install "transformers==5.22.2" "tokenizers>=0.23,<0.24" "accelerate==1.16.0"
-    "deepspeed==0.20.2" "ray[default]==2.61.0" "omegaconf==2.4.0" "wandb==0.31.0"
+    "deepspeed==0.20.2" "ray[default,tune]==2.61.0" "omegaconf==2.4.0" "wandb==0.31.0"
     "numpy>=2.0,<2.5" "pillow>=12" "shapely>=2.0,<3" "matplotlib>=3.8" "tqdm>=4.66"
     "safetensors>=0.4" "httpx>=0.27,<1"
 head_start_ray_commands:

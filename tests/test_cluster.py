@@ -26,7 +26,7 @@ def _load(name: str) -> dict:
 
 
 def _ray_pin() -> str:
-    return re.search(r'"ray\[default\]==([\d.]+)"', PYPROJECT.read_text()).group(1)
+    return re.search(r'"ray\[[a-z,]+\]==([\d.]+)"', PYPROJECT.read_text()).group(1)
 
 
 def _kuberay_nodes() -> tuple[dict[str, float], list[dict[str, float]]]:
