@@ -20,6 +20,7 @@ from r2dist.tracking import keys
 from r2dist.tracking.tracker import Tracker
 from r2dist.train.grpo import log_samples_table, step_metrics
 from r2dist.train.timing import PhaseTimer
+from r2dist.workers.learner_stats import GRPOStats
 
 GT = np.array([[2.0 * k, 0.0] for k in range(1, 7)])
 PRED = GT + np.array([[0.0, 0.5 * k] for k in range(1, 7)])  # drifts 0.5 m/step to the left
@@ -53,7 +54,7 @@ def _logged(scores, tmp_path) -> tuple[dict[str, float], list[dict]]:
         pass
     rewards = torch.as_tensor(scores.reward, dtype=torch.float32)
     cfg = Config(rollout=RolloutConfig(group_size=n))
-    metrics = step_metrics(cfg, {"lr": 1e-6}, scores, rewards, responses, timer, 0)
+    metrics = step_metrics(cfg, GRPOStats(lr=1e-6), scores, rewards, responses, timer, 0)
     tracker = Tracker(Config(logging=LoggingConfig(wandb=False)), tmp_path)
     scored = list(zip([f"s{i}" for i in range(n)], responses, scores.rows(), strict=True))
     log_samples_table(SimpleNamespace(tracker=tracker), scored, step=1)
