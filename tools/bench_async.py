@@ -38,6 +38,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from r2dist.sweep.report import mean_se, paired, run_figures
+
 PHASES = ("step", "rollout", "rollout_wait", "reward", "ref", "update", "sync")
 QUIET = ["logging.wandb=false", "logging.progress=false", "resume=none"]
 
@@ -118,43 +120,25 @@ def summary(rows: list[dict]) -> dict:
 
 
 def learning(out: Path, model: Path, threads: int) -> dict:
+    """Both GRPO runs, paired over scenes as a sweep's report pairs its variants."""
     runs = {}
     for k in (0, 1):
         run = out / f"learning_k{k}"
         launch(grpo_args(run, model, k), threads)
-        runs[k] = run
-    a, b = per_sample(runs[0]), per_sample(runs[1])
-    if a.keys() != b.keys():
-        raise RuntimeError("the two runs were evaluated on different scenes")
-    ids = sorted(a)
-    reward = [b[i]["total"] - a[i]["total"] for i in ids]
-    both = [i for i in ids if a[i]["valid"] and b[i]["valid"]]
-    l2 = [mean_l2(b[i]) - mean_l2(a[i]) for i in both]
+        runs[k] = run_figures(run)
+    try:
+        reward, l2 = paired(runs[1][1], runs[0][1])
+    except ValueError as exc:
+        raise RuntimeError(str(exc)) from None
     return {
-        "scenes": len(ids), "both_valid": len(both),
-        "k0": stage_figures(runs[0]), "k1": stage_figures(runs[1]),
+        "scenes": len(reward), "both_valid": len(l2),
+        "k0": stage_figures(runs[0][0]), "k1": stage_figures(runs[1][0]),
         "reward_diff": mean_se(reward), "l2_diff_m": mean_se(l2),
     }  # fmt: skip
 
 
-def per_sample(run: Path) -> dict[str, dict]:
-    path = run / "eval" / "grpo" / "per_sample.jsonl"
-    return {row["id"]: row for row in map(json.loads, path.read_text().splitlines())}
-
-
-def mean_l2(row: dict) -> float:
-    return statistics.fmean(row["l2"])
-
-
-def stage_figures(run: Path) -> dict:
-    metrics = json.loads((run / "summary.json").read_text())["stages"]["grpo"]
-    return {"l2_avg": metrics["stp3"]["l2_avg"], "reward": metrics["reward"]["total"]}
-
-
-def mean_se(values: Sequence[float]) -> dict[str, float]:
-    n = len(values)
-    se = statistics.stdev(values) / math.sqrt(n) if n > 1 else None
-    return {"mean": statistics.fmean(values) if n else None, "se": se, "n": n}
+def stage_figures(figures: dict) -> dict:
+    return {"l2_avg": figures["l2_avg"], "reward": figures["reward"]}
 
 
 # ----------------------------------------------------------------- report
