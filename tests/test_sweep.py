@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from r2dist.sweep.__main__ import main
+from r2dist.sweep.report import train_compute
 from r2dist.sweep.spec import SweepError, load_sweep
 
 REPO = Path(__file__).resolve().parent.parent
@@ -42,6 +43,8 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
         ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {overides: []}}", "unknown key(s) ['overides']"),
         ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {overrides: [grpo.stepz=3]}}", "variant/b/seed0"),
         ("recipe: local\nbaseline: b\nvariants: {b: {}}", "missing key 'name'"),
+        ("name: a\nrecipe: local\nbaseline: b\nmax_concurrent: 0\nvariants: {b: {}}", "max_concurrent must be"),
+        ("name: a\nrecipe: local\nbaseline: b\ncpus_per_trial: two\nvariants: {b: {}}", "cpus_per_trial must"),
     ],
 )
 def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
@@ -50,6 +53,31 @@ def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
     with pytest.raises(SweepError) as err:
         load_sweep(path, tmp_path).configs()
     assert message in str(err.value) and str(path) in str(err.value)
+
+
+def test_the_sweep_file_sizes_its_trials_and_the_command_line_wins(tmp_path, monkeypatch):
+    sweep = load_sweep(REPO / "recipes" / "sweeps" / "paper_small.yaml", tmp_path)
+    assert (sweep.max_concurrent, sweep.cpus_per_trial) == (2, 1)
+    assert (load_sweep(SMOKE, tmp_path).max_concurrent, load_sweep(SMOKE, tmp_path).cpus_per_trial) == (1, 2.0)
+    seen = {}
+    monkeypatch.setattr("r2dist.sweep.runner.run_sweep", lambda s, out, n, cpus: seen.update(n=n, cpus=cpus))
+    monkeypatch.setattr("r2dist.sweep.report.write_report", lambda s, out: {"variants": {}, "plots": []})
+    (tmp_path / "report.md").write_text("")
+    main([str(SMOKE), "--out", str(tmp_path), "--max-concurrent", "3"])
+    assert seen == {"n": 3, "cpus": 2.0}
+
+
+def test_train_compute_counts_a_step_logged_twice_once(tmp_path):
+    rows = [
+        {"step": 1, "timing_s/step": 2.0, "perf/tokens_per_s": 100.0},
+        {"step": 2, "timing_s/step": 9.0, "perf/tokens_per_s": 100.0},  # lost to a kill
+        {"step": 2, "timing_s/step": 3.0, "perf/tokens_per_s": 50.0},  # re-run after resume
+        {"step": 2, "eval/valid_rate": 1.0},
+    ]
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("\n".join(json.dumps(r) for r in rows))
+    assert train_compute(path) == {"train_steps": 2, "train_s": 5.0, "train_tokens": 350.0}
+    assert train_compute(tmp_path / "absent.jsonl")["train_steps"] == 0
 
 
 def sweep_command(out: Path) -> list[str]:
@@ -90,4 +118,6 @@ def test_a_killed_sweep_resumes_keeps_finished_trials_and_reports(tmp_path):
     assert base["reward"]["mean"] == 0.0 and base["reward"]["n"] == 8  # the smoke recipe's 8 scenes
     assert report["variants"]["sft_only"]["figures"]["valid_rate"] is not None
     assert "| beta_0.02 | beta |" in (out / "report.md").read_text()
+    grpo = report["variants"]["grpo"]["figures"]
+    assert grpo["train_steps"] == 2 and grpo["train_s"] > 0  # the smoke recipe's 2 GRPO steps
     assert sorted(p.name for p in out.glob("ablation_*.png")) == ["ablation_beta.png", "ablation_stages.png"]

@@ -22,8 +22,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m r2dist.sweep", description=__doc__.split("\n")[0])
     parser.add_argument("sweep", type=Path, help="a sweep YAML file (recipes/sweeps/)")
     parser.add_argument("--out", type=Path, default=None, help="default: outputs/sweeps/<name>")
-    parser.add_argument("--max-concurrent", type=int, default=1, help="trials at once")
-    parser.add_argument("--cpus-per-trial", type=float, default=2.0)
+    parser.add_argument("--max-concurrent", type=int, default=None, help="trials at once (default: the sweep file's)")
+    parser.add_argument("--cpus-per-trial", type=float, default=None, help="default: the sweep file's")
     parser.add_argument("--dry-run", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -39,13 +39,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = configs[run.key]
             print(f"{run.key}: recipe={run.recipe} stages={cfg.stages} {' '.join(run.overrides)}")
         print(f"{len(configs)} runs; baseline {sweep.baseline}; output {out}")
+        print(f"trials at once: {args.max_concurrent or sweep.max_concurrent}, "
+              f"CPUs each: {args.cpus_per_trial or sweep.cpus_per_trial}")  # fmt: skip
         return 0
     from r2dist.sweep.report import write_report
     from r2dist.sweep.runner import SweepRunError, run_sweep
 
     out.mkdir(parents=True, exist_ok=True)
     try:
-        run_sweep(sweep, out, args.max_concurrent, args.cpus_per_trial)
+        concurrent = args.max_concurrent or sweep.max_concurrent
+        run_sweep(sweep, out, concurrent, args.cpus_per_trial or sweep.cpus_per_trial)
     except SweepRunError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

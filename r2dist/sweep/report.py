@@ -17,9 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from r2dist.sweep.spec import Sweep
+from r2dist.tracking.keys import PERF_TOKENS_PER_S, timing
 
 PROTOCOL = "stp3"
 FIGURES = ("l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg")
+STEP_TIME = timing("step")
 
 
 def last_stage(run_dir: Path) -> str:
@@ -36,9 +38,26 @@ def run_figures(run_dir: Path) -> tuple[dict[str, Any], dict[str, dict]]:
     block = metrics[PROTOCOL]
     figures = {k: block.get(k) for k in FIGURES}
     figures.update(reward=metrics["reward"]["total"], valid_rate=metrics["valid_rate"], stage=stage)
+    figures.update(train_compute(run_dir / "metrics.jsonl"))
     rows_path = run_dir / "eval" / stage / "per_sample.jsonl"
     rows = {r["id"]: r for r in map(json.loads, rows_path.read_text().splitlines())}
     return figures, rows
+
+
+def train_compute(metrics_path: Path) -> dict[str, float]:
+    """The run's own training cost: step seconds and tokens summed over its steps.
+
+    A sweep run trains one stage, so its step numbers are unique; a step logged
+    twice (re-run after an interruption) counts once, as its last record.
+    """
+    steps: dict[int, dict] = {}
+    if metrics_path.exists():
+        for row in map(json.loads, metrics_path.read_text().splitlines()):
+            if STEP_TIME in row:
+                steps[row["step"]] = row
+    seconds = sum(r[STEP_TIME] for r in steps.values())
+    tokens = sum(r[STEP_TIME] * r.get(PERF_TOKENS_PER_S, 0.0) for r in steps.values())
+    return {"train_steps": len(steps), "train_s": seconds, "train_tokens": tokens}
 
 
 def mean_se(values: Sequence[float]) -> dict[str, float | int | None]:
@@ -87,7 +106,7 @@ def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
 
 def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for key in (*FIGURES, "reward", "valid_rate"):
+    for key in (*FIGURES, "reward", "valid_rate", "train_steps", "train_s", "train_tokens"):
         values = [f[key] for f in per_seed if f[key] is not None]
         out[key] = statistics.fmean(values) if values else None
         if len(values) > 1:
@@ -116,9 +135,9 @@ def markdown(report: dict[str, Any]) -> str:
     """The table: figures, paired differences (L2 ↑ is worse), the paper's L2 and direction."""
     head = (
         "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | reward | "
-        "Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 | paper | agrees |"
+        "Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 | paper | agrees | steps | train s |"
     )
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 16]
     for name, v in report["variants"].items():
         f, d = v["figures"], v["vs_baseline"]
         ours = d["l2_m"]["mean"]
@@ -129,6 +148,7 @@ def markdown(report: dict[str, Any]) -> str:
             "" if name == report["baseline"] or ours is None else _arrow(ours),
             _num(v["paper_l2"], ".2f"), v["paper_direction"] or "",
             {True: "yes", False: "no", None: ""}[v["agrees"]],
+            _num(f["train_steps"], ".0f"), _num(f["train_s"], ".0f"),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -5,6 +5,8 @@
     overrides: [data.synthetic_eval=1000]   # added to every run
     seeds: [0]                         # every shared stage and variant runs once per seed
     baseline: sft_grpo                 # what the report pairs every variant with
+    max_concurrent: 2                  # trials at once (default 1; --max-concurrent wins)
+    cpus_per_trial: 1                  # CPUs each trial reserves (default 2; --cpus-per-trial wins)
     shared:                            # trained once per seed, reused by the variants
       sft: {overrides: [stages=[sft]]}
     variants:
@@ -31,7 +33,10 @@ import yaml
 from r2dist.config import Config
 from r2dist.recipes import load_config
 
-SPEC_KEYS = {"name", "recipe", "overrides", "seeds", "baseline", "shared", "variants", "paper"}
+SPEC_KEYS = {
+    "name", "recipe", "overrides", "seeds", "baseline", "shared", "variants", "paper",
+    "max_concurrent", "cpus_per_trial",
+}  # fmt: skip
 SHARED_KEYS = {"recipe", "overrides"}
 VARIANT_KEYS = {"recipe", "overrides", "from", "shared", "group", "paper_l2"}
 
@@ -74,6 +79,8 @@ class Sweep:
     variant_runs: list[Run] = field(default_factory=list)
     variants: dict[str, Variant] = field(default_factory=dict)
     paper: dict[str, Any] = field(default_factory=dict)  # the paper's baseline figures
+    max_concurrent: int = 1  # what the sweep was sized for on its machine
+    cpus_per_trial: float = 2.0
 
     def run_of(self, variant: str, seed: int) -> Run:
         """The run whose last evaluation stands for ``variant`` at ``seed``."""
@@ -112,7 +119,11 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
     if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds)):
         raise SweepError(f"{path}: seeds must be a non-empty list of integers; got {seeds!r}")
     shared = raw.get("shared") or {}
-    sweep = Sweep(str(raw["name"]), path, seeds, str(raw["baseline"]), paper=dict(raw.get("paper") or {}))
+    sweep = Sweep(
+        str(raw["name"]), path, seeds, str(raw["baseline"]), paper=dict(raw.get("paper") or {}),
+        max_concurrent=_positive(raw, "max_concurrent", 1, int, path),
+        cpus_per_trial=_positive(raw, "cpus_per_trial", 2.0, (int, float), path),
+    )  # fmt: skip
     for name, entry in shared.items():
         where = f"{path}: shared.{name}"
         entry = _entry(entry, SHARED_KEYS, where)
@@ -149,6 +160,13 @@ def _run(kind: str, name: str, seed: int, recipe: str, common: list[str], own: l
     folder = out / ("shared" if kind == "shared" else "trials") / name / f"seed{seed}"
     overrides = (*common, f"seed={seed}", *own, f"output_dir={folder}")
     return Run(kind, name, seed, str(recipe), overrides, str(folder))
+
+
+def _positive(raw: Mapping, key: str, default: float, kinds: type | tuple[type, ...], path: Path) -> Any:
+    value = raw.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, kinds) or value <= 0:
+        raise SweepError(f"{path}: {key} must be a positive number; got {value!r}")
+    return value
 
 
 def _entry(entry: Any, keys: set[str], where: str) -> dict[str, Any]:

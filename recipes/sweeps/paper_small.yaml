@@ -8,6 +8,10 @@ recipe: local
 overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false]
 seeds: [0]
 baseline: sft_grpo
+# Two one-CPU trials at once: on 2 cores at this model size that is ~1.4x the throughput
+# of one two-thread trial (the small matmuls do not keep two threads busy).
+max_concurrent: 2
+cpus_per_trial: 1
 paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m)}
 shared:
   sft: {overrides: ["stages=[sft]"]}
