@@ -118,6 +118,8 @@ def test_a_killed_sweep_resumes_keeps_finished_trials_and_reports(tmp_path):
     assert base["reward"]["mean"] == 0.0 and base["reward"]["n"] == 8  # the smoke recipe's 8 scenes
     assert report["variants"]["sft_only"]["figures"]["valid_rate"] is not None
     assert "| beta_0.02 | beta |" in (out / "report.md").read_text()
+    results = [json.loads(p.read_text().splitlines()[-1]) for p in (out / "tune").glob("*/*/result.json")]
+    assert results and {r["torch_threads"] for r in results} == {1}  # --cpus-per-trial 1
     grpo = report["variants"]["grpo"]["figures"]
     assert grpo["train_steps"] == 2 and grpo["train_s"] > 0  # the smoke recipe's 2 GRPO steps
     assert sorted(p.name for p in out.glob("ablation_*.png")) == ["ablation_beta.png", "ablation_stages.png"]

@@ -37,13 +37,22 @@ def trial_resources(cfg: Config) -> dict[str, float]:
 
 
 def run_trial(config: dict) -> None:
-    """Tune's trainable: one r2dist run, reported once when it ends."""
+    """Tune's trainable: one r2dist run, reported once when it ends.
+
+    Torch gets as many threads as the trial reserved CPUs: Ray does not set
+    ``OMP_NUM_THREADS`` for a Tune trial, and torch's default (every core) would
+    oversubscribe the machine when trials run side by side.
+    """
+    import torch
+
     from r2dist.recipes import load_config
     from r2dist.train.pipeline import run
 
+    cpus = tune.get_context().get_trial_resources().required_resources.get("CPU", 1)
+    torch.set_num_threads(max(1, int(cpus)))
     spec = config["run"]
     summary = run(load_config(spec["recipe"], list(spec["overrides"])))
-    tune.report({"stages_evaluated": len(summary["stages"])})
+    tune.report({"stages_evaluated": len(summary["stages"]), "torch_threads": torch.get_num_threads()})
 
 
 def run_sweep(sweep: Sweep, out: Path, max_concurrent: int, cpus_per_trial: float) -> None:
