@@ -27,7 +27,8 @@ class DataConfig:
     synthetic_seed: int = 0
     image_size: int = 112
     # CoT written for SFT when a sample has none: full | brief | no_structure |
-    # no_reflection | none (answer only).
+    # no_reflection | brief_no_structure | brief_no_reflection (the brief chain without
+    # its step labels, or without its check step) | none (answer only).
     cot_style: str = "full"
     decimals: int = 2  # digits after the point in prompts and answers
     # Prompt text: "paper" follows the authors' prompts; "brief" is a short form
@@ -62,7 +63,7 @@ class ModelConfig:
     dtype: str = "float32"  # float32 | bfloat16
     min_pixels: int = 3136
     max_pixels: int = 401408
-    attn_implementation: str = "sdpa"
+    attn_implementation: str = "sdpa"  # sdpa_gqa on CPU: r2dist.models.attention
     gradient_checkpointing: bool = False
     freeze_vision: bool = False  # the vision tower and its merger get no gradient
 

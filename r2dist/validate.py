@@ -49,7 +49,7 @@ def choices() -> dict[str, tuple[Any, ...]]:
         "data.cot_style": COT_STYLES,
         "data.prompt_style": PROMPT_STYLES,
         "model.dtype": ("float32", "bfloat16"),  # what the learners run (DeepSpeed's bf16 flag)
-        "model.attn_implementation": ("sdpa", "eager", "flash_attention_2"),
+        "model.attn_implementation": ("sdpa", "sdpa_gqa", "eager", "flash_attention_2"),
         "rollout.engine": tuple(dict.fromkeys(engine for engine, _ in BACKENDS.values())),
         "reward.transform": TRANSFORMS,
         "reward.steering": STEERINGS,

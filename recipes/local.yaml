@@ -8,6 +8,7 @@ runtime: local
 stages: [sft, grpo]
 model:
   name_or_path: tiny
+  attn_implementation: sdpa_gqa  # grouped heads inside SDPA, no repeat_kv copies (CPU only)
 data:
   source: synthetic
   synthetic_train: 2000

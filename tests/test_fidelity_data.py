@@ -36,7 +36,7 @@ def test_cot_style_rebuilds_a_sample_chain_in_that_style():
     s = dataclasses.replace(sample(cues=RED), cot=TEACHER)
     answer = f"<answer>{format_waypoints(s.future, 2)}</answer>"
     thinks = {}
-    for style in ("full", "brief", "no_structure", "no_reflection", "none"):
+    for style in ("full", "brief", "no_structure", "no_reflection", "brief_no_structure", "brief_no_reflection", "none"):
         response = sft_response(s, style, 2)
         assert parse_answer(response, strict=True) is not None, style
         assert response.endswith(answer)
@@ -47,6 +47,9 @@ def test_cot_style_rebuilds_a_sample_chain_in_that_style():
     assert thinks["full"] == TEACHER  # the teacher's chain, as built
     assert thinks["none"] == ""  # answer only
     assert thinks["brief"].startswith("obs: ") and "check: " in thinks["brief"]
+    # the brief ablations: the same words without the step labels, or without the check
+    assert thinks["brief_no_structure"] == re.sub(r"\b(obs|calc|logic|check): ", "", thinks["brief"])
+    assert thinks["brief_no_reflection"] == thinks["brief"][: thinks["brief"].index(" check: ")]
     no_refl = thinks["no_reflection"]
     assert "3. Logical deductions" in no_refl and "Self-reflection" not in no_refl
     assert "Wait, let me double-check" not in no_refl
@@ -170,11 +173,11 @@ CHAIN_SAMPLES = {
     "beyond the limits": hard_sample,
     **{kind: lambda kind=kind: synthetic(kind) for kind in KINDS},
 }
-STYLES = ("full", "no_structure", "no_reflection", "brief")
+STYLES = ("full", "no_structure", "no_reflection", "brief", "brief_no_structure", "brief_no_reflection")
 CHAIN_CASES = [
     (name, style, d)
     for name in CHAIN_SAMPLES
-    for style in (STYLES if name not in KINDS else ("full", "no_structure", "brief"))
+    for style in (STYLES if name not in KINDS else ("full", "no_structure", "brief", "brief_no_structure"))
     for d in ((1, 2) if name not in KINDS else (2,))
 ]
 
@@ -187,7 +190,7 @@ def test_every_number_of_a_template_chain_is_checked(name, style, decimals):
     response = format_response(think, s.future, decimals)
     assert validate_cot_rules(s, response, decimals, expect) == (True, "ok")
     edits = list(_edits(think))
-    assert len(edits) >= (5 if style == "brief" else 60)
+    assert len(edits) >= (5 if style.startswith("brief") else 60)
     for at, edited in edits:
         bad = format_response(edited, s.future, decimals)
         ok, _ = validate_cot_rules(s, bad, decimals, expect)

@@ -123,3 +123,16 @@ def test_a_killed_sweep_resumes_keeps_finished_trials_and_reports(tmp_path):
     grpo = report["variants"]["grpo"]["figures"]
     assert grpo["train_steps"] == 2 and grpo["train_s"] > 0  # the smoke recipe's 2 GRPO steps
     assert sorted(p.name for p in out.glob("ablation_*.png")) == ["ablation_beta.png", "ablation_stages.png"]
+
+
+def test_resuming_an_edited_sweep_names_the_changed_runs_instead_of_running_the_old_ones(tmp_path):
+    from r2dist.sweep.runner import SweepRunError, _check_unchanged, _runs_file
+
+    path = tmp_path / "tune" / "variants"
+    path.parent.mkdir()
+    old = [{"key": "variant/a/seed0", "recipe": "local", "overrides": ["x=1"]}]
+    _runs_file(path).write_text(json.dumps(old))
+    _check_unchanged(path, old)  # the same runs: restored
+    new = [{"key": "variant/a/seed0", "recipe": "local", "overrides": ["x=2"]}]
+    with pytest.raises(SweepRunError, match=r"variant/a/seed0.*delete"):
+        _check_unchanged(path, new)

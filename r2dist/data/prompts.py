@@ -16,7 +16,9 @@ from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
 from r2dist.driving.answer import ANSWER_CLOSE, ANSWER_OPEN, THINK_CLOSE, THINK_OPEN
 
 PROMPT_STYLES = ("paper", "brief")
-COT_STYLES = ("full", "brief", "no_structure", "no_reflection", "none")
+COT_STYLES = (
+    "full", "brief", "no_structure", "no_reflection", "brief_no_structure", "brief_no_reflection", "none",
+)  # fmt: skip
 
 INSTRUCTION = (
     "You are the planning module of an autonomous vehicle. You are given the front "

@@ -13,6 +13,7 @@ from transformers import AutoModelForImageTextToText, PreTrainedModel, Qwen2_5_V
 from transformers.models.qwen2_vl import Qwen2VLImageProcessorPil
 
 from r2dist.config import ModelConfig, TinyModelConfig
+from r2dist.models.attention import register_sdpa_gqa
 from r2dist.models.processor import VisionTextProcessor
 from r2dist.models.tokenizer import train_tokenizer
 
@@ -104,6 +105,7 @@ def worker_device() -> torch.device:
 
 def load_model(path: str | Path, model_cfg: ModelConfig) -> PreTrainedModel:
     """An HF id or directory; the same call for the tiny and the real models."""
+    register_sdpa_gqa()
     model = AutoModelForImageTextToText.from_pretrained(
         str(path),
         dtype=DTYPES[model_cfg.dtype],

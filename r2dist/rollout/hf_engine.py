@@ -6,7 +6,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import torch
-from transformers import Cache, PreTrainedModel
+from transformers import Cache, PreTrainedModel, StaticCache
 
 from r2dist.models.batching import GenerationInputs, generation_inputs
 from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
@@ -76,7 +76,7 @@ class HFRolloutEngine:
         out = self.model.generate(
             input_ids=inputs.input_ids.repeat_interleave(n, dim=0),
             attention_mask=inputs.attention_mask.repeat_interleave(n, dim=0),
-            past_key_values=self._shared_prefill(inputs, n),
+            past_key_values=self._shared_prefill(inputs, n, params.max_new_tokens),
             max_new_tokens=params.max_new_tokens,
             eos_token_id=self.stop_ids,
             pad_token_id=proc.pad_token_id,
@@ -93,9 +93,13 @@ class HFRolloutEngine:
             for ids, lps in zip(new_tokens.tolist(), logprobs.tolist(), strict=True)
         ]
 
-    def _shared_prefill(self, inputs: GenerationInputs, n: int) -> Cache:
+    def _shared_prefill(self, inputs: GenerationInputs, n: int, max_new_tokens: int) -> Cache:
         """The KV cache of every prompt token but the last, computed once per prompt (the
-        image and the text through the model once) and repeated for its n samples.
+        image and the text through the model once) and repeated for its n samples,
+        in a cache preallocated for the whole generation (HF's ``StaticCache``): each
+        decoding step then writes its keys in place instead of concatenating every
+        layer's cache anew (the dynamic cache's ``torch.cat`` was a tenth of a
+        decode step at the local size).
 
         ``generate`` then runs the uncached last token as its first step, so it samples
         from the logits a prefill of n copies would give, drawing from the generator in
@@ -116,9 +120,12 @@ class HFRolloutEngine:
             use_cache=True,
             logits_to_keep=1,
         )
-        cache = out.past_key_values
-        cache.batch_repeat_interleave(n)
+        shared = out.past_key_values
+        shared.batch_repeat_interleave(n)
         self.model.model.rope_deltas = None
+        cache = StaticCache(self.model.config, max_cache_len=inputs.input_ids.shape[1] + max_new_tokens)
+        for layer_idx, layer in enumerate(shared.layers):
+            cache.update(layer.keys, layer.values, layer_idx)
         return cache
 
     def _to_generation(self, ids: list[int], logprobs: list[float]) -> Generation:

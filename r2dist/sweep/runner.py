@@ -10,6 +10,7 @@ one config (``r2dist.train.pipeline.run``) in the Tune worker process.
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -55,6 +56,25 @@ def run_trial(config: dict) -> None:
     tune.report({"stages_evaluated": len(summary["stages"]), "torch_threads": torch.get_num_threads()})
 
 
+def _runs_file(path: Path) -> Path:
+    return path.with_name(f"{path.name}_runs.json")
+
+
+def _check_unchanged(path: Path, params: list[dict]) -> None:
+    """Tune restores the runs it was started with, so a sweep file edited since then
+    would be resumed as it was: stop and say which runs changed instead."""
+    stored = json.loads(_runs_file(path).read_text()) if _runs_file(path).exists() else None
+    if stored is None or stored == params:
+        return
+    before, now = ({p["key"]: p for p in ps} for ps in (stored, params))
+    changed = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
+    raise SweepRunError(
+        f"the sweep's {path.name} runs changed since {path} was started: {', '.join(changed)}. "
+        f"Resume with the sweep file as it was, or delete {path} and those runs' output "
+        "directories (or pass another --out) to start them afresh."
+    )
+
+
 def run_sweep(sweep: Sweep, out: Path, max_concurrent: int, cpus_per_trial: float) -> None:
     """Run every shared stage, then every variant; raise naming the trials that failed."""
     configs = sweep.configs()
@@ -82,11 +102,14 @@ def _run_phase(
     resources["cpu"] = max(resources["cpu"], cpus_per_trial)
     trainable = tune.with_resources(run_trial, resources)
     path = storage / phase
+    params = [{"key": r.key, "recipe": r.recipe, "overrides": list(r.overrides)} for r in runs]
     if tune.Tuner.can_restore(str(path)):
+        _check_unchanged(path, params)
         log.info("sweep: restoring %s (finished trials are kept)", path)
         tuner = tune.Tuner.restore(str(path), trainable, resume_unfinished=True, resume_errored=True)
     else:
-        params = [{"key": r.key, "recipe": r.recipe, "overrides": list(r.overrides)} for r in runs]
+        storage.mkdir(parents=True, exist_ok=True)
+        _runs_file(path).write_text(json.dumps(params, indent=1))
         tuner = tune.Tuner(
             trainable,
             param_space={"run": tune.grid_search(params)},

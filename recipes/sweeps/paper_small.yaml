@@ -15,8 +15,10 @@ cpus_per_trial: 1
 paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m)}
 shared:
   sft: {overrides: ["stages=[sft]"]}
-  sft_no_structure: {overrides: ["stages=[sft]", data.cot_style=no_structure]}
-  sft_no_reflection: {overrides: ["stages=[sft]", data.cot_style=no_reflection]}
+  # The local recipe's brief chain without its step labels / without its check step: the
+  # full-length template chains would also change the length (~5x the tokens).
+  sft_no_structure: {overrides: ["stages=[sft]", data.cot_style=brief_no_structure]}
+  sft_no_reflection: {overrides: ["stages=[sft]", data.cot_style=brief_no_reflection]}
 variants:
   # training stages
   sft_only: {shared: sft, group: stages, paper_l2: 0.27}

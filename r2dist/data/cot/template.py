@@ -23,7 +23,9 @@ from r2dist.data.cot.facts import (
 from r2dist.data.prompts import fmt, format_waypoints
 from r2dist.data.schema import WAYPOINT_DT, Sample
 
-TEMPLATE_STYLES = ("full", "brief", "no_structure", "no_reflection")
+TEMPLATE_STYLES = (
+    "full", "brief", "no_structure", "no_reflection", "brief_no_structure", "brief_no_reflection",
+)  # fmt: skip
 SECTION_TITLES = (
     "Visual analysis",
     "Motion modeling",
@@ -41,8 +43,8 @@ def template_cot(sample: Sample, style: str = "full", decimals: int = 2) -> str:
     if style not in TEMPLATE_STYLES:
         raise ValueError(f"unknown template style {style!r}; expected one of {TEMPLATE_STYLES}")
     sc, mo, pl = scene(sample), motion(sample, decimals), plan(sample, decimals)
-    if style == "brief":
-        return _brief(sc, mo, pl, decimals)
+    if style.startswith("brief"):
+        return _brief(sc, mo, pl, decimals, style.removeprefix("brief").removeprefix("_"))
     answer = format_waypoints(sample.future, decimals)
     sections = [
         _visual(sample, sc, pl, decimals),
@@ -250,7 +252,12 @@ def _reflection(mo: Motion, pl: Plan, d: int) -> list[str]:
     return lines
 
 
-def _brief(sc: Scene, mo: Motion, pl: Plan, d: int) -> str:
+def _brief(sc: Scene, mo: Motion, pl: Plan, d: int, ablation: str = "") -> str:
+    """The four steps in a few words each, labelled ``obs: calc: logic: check:``.
+
+    The paper's two SFT-data ablations at this length: ``no_structure`` keeps every
+    word but the four step labels, ``no_reflection`` drops the check step.
+    """
     f = lambda v: fmt(v, d)  # noqa: E731
     obs = [f"cmd {sc.command or 'none'}", f"light {sc.light or 'none'}"]
     obs.append("lead none" if sc.lead_gap is None else f"lead {f(sc.lead_gap)}")
@@ -259,4 +266,9 @@ def _brief(sc: Scene, mo: Motion, pl: Plan, d: int) -> str:
     calc = f"v0={f(mo.v0)}, a_avg=({f(mo.ax_avg)}, {f(mo.ay_avg)}), v_pred={f(mo.v_pred)}"
     logic = _action(mo, pl, d, brief=True)
     check = f"{f(pl.avg_speed)} {'ok' if pl.achievable else 'hard'}"
-    return f"obs: {', '.join(obs)}. calc: {calc}. logic: {logic}. check: {check}."
+    steps = [("obs", ", ".join(obs)), ("calc", calc), ("logic", logic), ("check", check)]
+    if ablation == "no_reflection":
+        steps = steps[:3]
+    if ablation == "no_structure":
+        return " ".join(f"{text}." for _, text in steps)
+    return " ".join(f"{label}: {text}." for label, text in steps)

@@ -457,10 +457,10 @@ _CLAIMS = (
     ),
     _claim(r"manages\s+at\s+most\s+NUM m/s\^2", ("acceleration limit", lambda f: MAX_ACCEL)),
     _claim(r"manages\s+braking\s+up\s+to\s+NUM m/s\^2", ("braking limit", lambda f: MAX_BRAKE)),
-    # the brief style (template._brief)
-    _claim(r"\bobs:[^\n]*?,\s+lead\s+NUM", _LEAD_GAP),
-    _claim(r"\blogic: (?:slow\s+to|speed\s+up\s+to|keep)\s+NUM", _V_END),
-    _claim(r"\bcheck: NUM\s+(?:ok|hard)\b", _AVG_SPEED),
+    # the brief styles (template._brief), with their step labels or without them
+    _claim(r"\bcmd\s+\w+,[^\n]*?,\s+lead\s+NUM", _LEAD_GAP),
+    _claim(r"(?:\blogic:|\.)\s+(?:slow\s+to|speed\s+up\s+to|keep)\s+NUM", _V_END),
+    _claim(r"(?:\bcheck:|\.)\s+NUM\s+(?:ok|hard)\b", _AVG_SPEED),
 )
 
 
@@ -481,4 +481,7 @@ def _check_claims(think: str, f: _Facts) -> str:
 
 def expected_sections(style: str) -> int:
     """The ``expect_sections`` that goes with a template style."""
-    return {"full": 4, "brief": 4, "no_reflection": 3, "no_structure": 0}[style]
+    return {
+        "full": 4, "brief": 4, "no_reflection": 3, "no_structure": 0,
+        "brief_no_reflection": 3, "brief_no_structure": 0,
+    }[style]  # fmt: skip
