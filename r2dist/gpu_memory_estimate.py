@@ -5,8 +5,10 @@ parameter sharded over its K ranks: bf16 weights (2) + bf16 gradients (2) +
 fp32 master weights, Adam m and v (4 + 4 + 4). On top: the fp32 gradient of the
 optimizer sub-group being stepped, the gathered layers ZeRO-3 keeps live, the
 reference model (bf16, sharded like the policy when ZeRO-3 spans several ranks),
-activations under gradient checkpointing and the logits of one micro-batch,
-which dominate at a 152k vocabulary. vLLM takes ``gpu_memory_utilization`` of
+activations under gradient checkpointing and the logits of one micro-batch at
+its response positions (bf16, with their gradient) plus the float32
+log-softmax of one ``learner.logprob_chunk`` of them, which dominate at a 152k
+vocabulary. vLLM takes ``gpu_memory_utilization`` of
 the GPU: its weights, an activation/CUDA-graph reserve, and the rest as KV cache.
 
 Estimates, not measurements: the per-layer activation term is the 34·T·H bytes
@@ -103,6 +105,7 @@ class Workload:
     response_tokens: int
     reference: bool = True
     reference_sharded: bool = False
+    logprob_chunk: int = 2048  # positions whose float32 log-softmax exists at a time
 
     @classmethod
     def from_config(cls, cfg: Config, prompt_tokens: int = PROMPT_TOKENS) -> Workload:
@@ -114,6 +117,7 @@ class Workload:
             cfg.rollout.max_new_tokens,
             reference=cfg.algorithm.kl_coef > 0,
             reference_sharded=_zero3_over_ranks(cfg),
+            logprob_chunk=cfg.learner.logprob_chunk,
         )
 
     @property
@@ -132,6 +136,7 @@ def learner_lines(m: ModelShape, lay: Layout, w: Workload) -> dict[str, float]:
     k = lay.learner_ranks
     shard = m.params / k
     tokens = w.micro_batch * w.seq_tokens
+    responses = w.micro_batch * w.response_tokens  # the only positions given logits
     ref = 0.0 if not w.reference else 2 * m.params / (k if w.reference_sharded else 1)
     lines = {
         "bf16 weights (shard)": 2 * shard,
@@ -142,7 +147,8 @@ def learner_lines(m: ModelShape, lay: Layout, w: Workload) -> dict[str, float]:
         "reference model, bf16" + (" (shard)" if w.reference_sharded else ""): ref,
         "checkpointed layer inputs": m.layers * tokens * m.hidden * 2,
         "one layer recomputed": 34 * tokens * m.hidden,
-        "logits: bf16 + fp32 copy + softmax + bf16 grad": 12 * tokens * m.vocab,
+        "response logits: bf16 + bf16 grad": 4 * responses * m.vocab,
+        "fp32 log-softmax of one chunk": 8 * min(w.logprob_chunk, responses) * m.vocab,
     }
     out = {name: value / GIB for name, value in lines.items()}
     out["CUDA context, NCCL, fragmentation"] = CUDA_OVERHEAD_GIB
