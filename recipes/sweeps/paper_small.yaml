@@ -16,7 +16,7 @@ paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m)}
 shared:
   sft: {overrides: ["stages=[sft]"]}
   # The local recipe's brief chain without its step labels / without its check step: the
-  # full-length template chains would also change the length (~5x the tokens).
+  # full-length template chains would also change the length (13-16x the characters).
   sft_no_structure: {overrides: ["stages=[sft]", data.cot_style=brief_no_structure]}
   sft_no_reflection: {overrides: ["stages=[sft]", data.cot_style=brief_no_reflection]}
 variants:
