@@ -171,6 +171,9 @@ class LearnerConfig:
     offload_optimizer: bool = False
     # Response positions per chunk of the float32 log-prob and entropy computation.
     logprob_chunk: int = 2048
+    # GRPO passes run each prompt once for its G responses (r2dist.models.shared_prefix);
+    # micro-batches are then grpo.micro_batch_size // G whole groups.
+    prefix_sharing: bool = False
 
 
 @dataclass

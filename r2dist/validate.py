@@ -242,6 +242,18 @@ def _rule_problems(cfg: Config) -> Iterator[Problem]:
             "true while every reward.weights.<term> is 0: with no term on, every answer gets "
             "the same reward and GRPO trains nothing; got false",
         )
+    if cfg.learner.prefix_sharing and cfg.model.gradient_checkpointing:
+        yield Problem(
+            "learner.prefix_sharing",
+            "false with model.gradient_checkpointing=true: the prompts' key/value cache it "
+            "builds on is turned off when layers are recomputed; got true",
+        )
+    if cfg.learner.prefix_sharing and cfg.grpo.micro_batch_tokens:
+        yield Problem(
+            "learner.prefix_sharing",
+            "false with grpo.micro_batch_tokens > 0: shared-prefix micro-batches are whole "
+            "groups (grpo.micro_batch_size // G of them), not packed by tokens; got true",
+        )
     if cfg.learner.num_ranks > 1 and (cfg.runtime != "ray" or cfg.learner.backend != "deepspeed"):
         yield Problem(
             "learner.num_ranks",

@@ -25,6 +25,7 @@ from r2dist.algo import (
 from r2dist.config import Config
 from r2dist.models.batching import SequenceBatch, sequence_batch
 from r2dist.models.loading import load_model, load_policy, load_processor
+from r2dist.models.shared_prefix import SharedPrefixBatch, shared_prefix_batch, shared_prefix_logits
 from r2dist.workers.distributed import (
     all_finite,
     rows_or_dummy,
@@ -48,7 +49,14 @@ from r2dist.workers.train_engine import (
 log = logging.getLogger(__name__)
 
 # (rows of the step, loss weight: 0 for a dummy, the batch built on the CPU)
-MicroBatch = tuple[list[int], float, SequenceBatch]
+MicroBatch = tuple[list[int], float, SequenceBatch | SharedPrefixBatch]
+
+
+def response_logits(model, micro: SequenceBatch | SharedPrefixBatch) -> torch.Tensor:
+    """[N, R, V] logits predicting each response token, by the micro-batch's kind of forward."""
+    if isinstance(micro, SharedPrefixBatch):
+        return shared_prefix_logits(model, micro)
+    return model(**micro.model_kwargs()).logits
 
 
 @dataclass
@@ -176,7 +184,7 @@ class Learner:
         by_row: dict[int, torch.Tensor] = {}
         for rows, keep, micro in self._grpo_micro_batches(batch):
             micro = micro.to(self.device)
-            logits = model(**micro.model_kwargs()).logits
+            logits = response_logits(model, micro)
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
@@ -223,7 +231,7 @@ class Learner:
         for rows, keep, micro in self._grpo_micro_batches(batch):
             micro = micro.to(self.device)
             mask = micro.response_mask
-            logits = self.engine(**micro.model_kwargs()).logits
+            logits = response_logits(self.engine, micro)
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             old = logp.detach() if old_logp is None else _scatter([old_logp[i] for i in rows], mask)
             ref = _scatter([ref_logp[i] for i in rows], mask) if ref_logp else None
@@ -253,11 +261,38 @@ class Learner:
         key = (batch.split, batch.ids, batch.response_ids)
         if self._step_batches is None or self._step_batches[0] != key:
             g = self.cfg.grpo
-            plan = self._micro_batches(
-                batch.split, batch.ids, batch.response_ids, g.micro_batch_size, g.micro_batch_tokens
-            )
+            if self.cfg.learner.prefix_sharing:
+                plan = self._group_micro_batches(batch, g.micro_batch_size)
+            else:
+                plan = self._micro_batches(
+                    batch.split, batch.ids, batch.response_ids, g.micro_batch_size, g.micro_batch_tokens
+                )
             self._step_batches = (key, plan)
         return self._step_batches[1]
+
+    def _group_micro_batches(self, batch: GRPOBatch, rows: int) -> list[MicroBatch]:
+        """This rank's shared-prefix micro-batches: whole groups (the rows of one prompt,
+        consecutive in a prompt-major batch), ``rows // G`` groups a forward, planned over
+        groups as ``_micro_batches`` plans over rows."""
+        groups: list[list[int]] = []
+        for row, sample_id in enumerate(batch.ids):
+            if groups and batch.ids[groups[-1][0]] == sample_id:
+                groups[-1].append(row)
+            else:
+                groups.append([row])
+        per_forward = max(1, rows // max(len(g) for g in groups))
+        prompts = self.store.encode(batch.split, [batch.ids[g[0]] for g in groups])
+        lengths = [len(prompts[k].input_ids) + sum(len(batch.response_ids[r]) for r in g) for k, g in enumerate(groups)]
+        out = []
+        for plan_groups in micro_batches(lengths, self.rank, self.world_size, per_forward):
+            picked, keep = rows_or_dummy(plan_groups)
+            row_prompt = [k for k, group in enumerate(picked) for _ in groups[group]]
+            own_rows = [r for group in picked for r in groups[group]]
+            micro = shared_prefix_batch(
+                [prompts[g] for g in picked], row_prompt, [batch.response_ids[r] for r in own_rows], self.pad_id
+            )
+            out.append((own_rows, keep, micro))
+        return out
 
     def _micro_batches(
         self,
