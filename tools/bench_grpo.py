@@ -8,7 +8,8 @@ Held equal (the table's header repeats it):
 - Model: the ``local`` recipe's tiny Qwen2.5-VL, built by ``build_tiny`` (random
   weights, a tokenizer trained on the prompts) into one HF directory. r2dist's learner,
   reference and rollout copies and TRL's policy and reference (TRL rebuilds it from
-  the path when beta > 0) all load it, in float32 with SDPA attention.
+  the path when beta > 0) all load it, in float32 with the recipe's attention (``sdpa_gqa``:
+  SDPA taking the grouped key/value heads itself, r2dist.models.attention).
 - Inputs: image + text on both sides, through a Qwen2.5-VL processor made of the same
   tokenizer and PIL image processor (the stock one needs torchvision for its video
   half, which this stack cannot install). Before timing, the tool checks that both
@@ -34,7 +35,9 @@ What differs is each system's own design: r2dist runs its controller ``grpo_step
 over the workers ``runtime=local`` builds (the local recipe's plain-torch learner, a
 separate rollout copy re-synced after every update, the old-policy log-probs taken
 from the update's own forward at one update per batch, logits at response positions
-only); TRL generates with the model it trains. Left as each does it: padding (TRL
+only, the HF engine's one prefill per prompt into a preallocated cache; with
+``--override learner.prefix_sharing=true`` also each prompt once per group in the
+reference and update passes); TRL generates with the model it trains. Left as each does it: padding (TRL
 left-pads prompts and trims each micro-batch to its longest completion; r2dist
 right-pads prompt + response rows) and image preprocessing (r2dist's store reads
 and encodes each prompt's image once per step; TRL's collator and processor do it
@@ -84,6 +87,7 @@ from transformers import TrainerCallback
 from r2dist.config import Config
 from r2dist.data.io import Dataset, load_dataset
 from r2dist.data.prompts import build_prompt_text
+from r2dist.models.attention import register_sdpa_gqa
 from r2dist.recipes import RecipeError, load_config
 from r2dist.train.data_order import step_ids
 from r2dist.train.grpo import grpo_step
@@ -404,6 +408,8 @@ def trl_trainer(setup: Setup, processor, clock: StepClock, micro_batch: int, ste
     loss.update(scale_rewards="group", num_iterations=1)
     optim = dict(optim="adamw_torch", learning_rate=args.lr, lr_scheduler_type="constant")
     optim.update(weight_decay=cfg.grpo.weight_decay, max_grad_norm=cfg.grpo.max_grad_norm)
+    # The same attention as r2dist's side (the local recipe's sdpa_gqa, registered with HF).
+    register_sdpa_gqa()
     model = {"dtype": "float32", "attn_implementation": cfg.model.attn_implementation}
     quiet = dict(report_to="none", save_strategy="no", logging_steps=10**6, disable_tqdm=True)
     conf = GRPOConfig(
