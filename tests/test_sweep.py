@@ -136,3 +136,20 @@ def test_resuming_an_edited_sweep_names_the_changed_runs_instead_of_running_the_
     new = [{"key": "variant/a/seed0", "recipe": "local", "overrides": ["x=2"]}]
     with pytest.raises(SweepRunError, match=r"variant/a/seed0.*delete"):
         _check_unchanged(path, new)
+
+
+def test_the_report_table_shows_the_seed_spread_with_several_seeds():
+    from r2dist.sweep.report import markdown
+
+    figures = {k: 0.5 for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg", "reward")}
+    stat = {"mean": 0.0, "se": 0.01, "n": 10}
+    variant = {
+        "group": "g", "paper_l2": None, "paper_direction": None, "agrees": None,
+        "figures": {**figures, "l2_avg_seed_std": 0.123, "train_steps": 100, "train_s": 300.0},
+        "vs_baseline": {"reward": stat, "l2_m": stat},
+    }  # fmt: skip
+    one = markdown({"seeds": [0], "baseline": "b", "variants": {"b": variant}})
+    two = markdown({"seeds": [0, 1], "baseline": "b", "variants": {"b": variant}})
+    assert "seed s.d." not in one and "| 0.123 |" not in one
+    assert "L2 avg seed s.d." in two and "| 0.500 | 0.123 |" in two
+    assert all(line.count("|") == two.splitlines()[0].count("|") for line in two.splitlines())

@@ -133,16 +133,20 @@ def _arrow(delta: float) -> str:
 
 def markdown(report: dict[str, Any]) -> str:
     """The table: figures, paired differences (L2 ↑ is worse), the paper's L2 and direction."""
+    spread = len(report["seeds"]) > 1  # the seed spread of L2 avg, beside it
     head = (
-        "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | reward | "
-        "Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 | paper | agrees | steps | train s |"
+        "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg |"
+        + (" L2 avg seed s.d. |" if spread else "")
+        + " collision avg | reward | Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 |"
+        " paper | agrees | steps | train s |"
     )
-    lines = [head, "|" + "---|" * 16]
+    lines = [head, "|" + "---|" * (17 if spread else 16)]
     for name, v in report["variants"].items():
         f, d = v["figures"], v["vs_baseline"]
         ours = d["l2_m"]["mean"]
         cells = [
             name, v["group"], *(_num(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+            *([_num(f.get("l2_avg_seed_std"))] if spread else []),
             _num(f["collision_avg"], ".2f"), _num(f["reward"]),
             _pm(d["reward"]), _pm(d["l2_m"]),
             "" if name == report["baseline"] or ours is None else _arrow(ours),
