@@ -153,3 +153,19 @@ def test_the_report_table_shows_the_seed_spread_with_several_seeds():
     assert "seed s.d." not in one and "| 0.123 |" not in one
     assert "L2 avg seed s.d." in two and "| 0.500 | 0.123 |" in two
     assert all(line.count("|") == two.splitlines()[0].count("|") for line in two.splitlines())
+
+
+def test_every_variant_is_scored_with_the_baselines_reward():
+    from r2dist.config import RewardConfig
+    from r2dist.sweep.report import rescore
+
+    terms = {"pos": 2.0, "ste": 0.5, "vel": 1.0, "tem": 0.5}
+    rows = {
+        "a": {"valid": True, "format": 1.0, "total": 9.9, **terms},
+        "b": {"valid": False, "format": 0.0, "total": 9.9, **{k: 0.0 for k in terms}},
+    }
+    rescore(rows, RewardConfig())  # weights 1 each, 1 / (1 + P), plus the format reward
+    assert rows["a"]["total"] == pytest.approx(1.0 + 1.0 / (1.0 + 4.0))
+    assert rows["b"]["total"] == 0.0
+    rescore(rows, RewardConfig(weights={"pos": 0.0}))  # a no_pos variant's own reward
+    assert rows["a"]["total"] == pytest.approx(1.0 + 1.0 / (1.0 + 2.0))

@@ -2,7 +2,12 @@
 
 from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.loader import RewardFn, load_reward_fn
-from r2dist.rewards.physics import check_reward_config, score_batch, score_trajectories
+from r2dist.rewards.physics import (
+    check_reward_config,
+    combine_terms,
+    score_batch,
+    score_trajectories,
+)
 
 __all__ = [
     "RewardBatch",
@@ -11,4 +16,5 @@ __all__ = [
     "load_reward_fn",
     "score_batch",
     "score_trajectories",
+    "combine_terms",
 ]

@@ -20,7 +20,7 @@ never better than a parsed one) and format 0.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -129,14 +129,29 @@ def score_trajectories(
         raise ValueError("targets and v0 must be finite (a dataset error, not a model one)")
     pred = np.where(valid[:, None, None], np.asarray(traj, dtype=np.float64), 0.0)
     terms = accuracy_terms(pred, targets, v0, cfg)
-    p = penalty(terms, cfg)
-    r_acc = np.where(valid, transform(p, cfg), accuracy_floor(cfg))
     fmt = (np.asarray(fmt, dtype=bool).reshape(-1) & valid).astype(np.float64)
-    reward = r_acc + fmt if cfg.use_format else r_acc.copy()
+    reward, r_acc, p = combine_terms(terms, valid, fmt, cfg)
     terms[PENALTY] = p
     return RewardBatch(
         reward, fmt, r_acc, valid, {k: np.where(valid, v, 0.0) for k, v in terms.items()}
     )
+
+
+def combine_terms(
+    terms: Mapping[str, np.ndarray], valid: np.ndarray, fmt: np.ndarray, cfg: RewardConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(reward, r_acc, penalty) [B] from the unweighted accuracy terms under ``cfg``'s
+    weights, transform and format switch; ``fmt`` counts only on valid rows.
+
+    Also how a sweep scores every variant's answers with one reward (the baseline's):
+    an evaluation records each term unweighted, so a variant trained with a term
+    switched off is still compared under the same yardstick.
+    """
+    valid = np.asarray(valid, dtype=bool)
+    p = penalty(dict(terms), cfg)
+    r_acc = np.where(valid, transform(p, cfg), accuracy_floor(cfg))
+    reward = r_acc + fmt if cfg.use_format else r_acc.copy()
+    return reward, r_acc, p
 
 
 def score_batch(

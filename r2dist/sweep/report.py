@@ -5,6 +5,12 @@ Pairing: the same held-out scenes and seed. The reward difference is over every
 scene; the L2 difference (per-scene mean of the ``stp3`` errors at 0.5..3 s)
 over the scenes both runs answer validly. Standard errors are those of the mean
 of the per-scene differences, pooled over seeds.
+
+One reward for all: every variant's answers are scored with the baseline's
+reward config (its weights, transform and format switch) from the unweighted
+terms each evaluation records, so a variant trained with a term switched off is
+not credited for the penalty it no longer counts; its own evaluation's reward
+stays in ``reward_own``.
 """
 
 from __future__ import annotations
@@ -16,6 +22,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from r2dist.config import RewardConfig
+from r2dist.rewards import combine_terms
+from r2dist.rewards.terms import TERMS
 from r2dist.sweep.spec import Sweep
 from r2dist.tracking.keys import PERF_TOKENS_PER_S, timing
 
@@ -31,17 +42,33 @@ def last_stage(run_dir: Path) -> str:
     return trained[-1] if trained else "base"
 
 
-def run_figures(run_dir: Path) -> tuple[dict[str, Any], dict[str, dict]]:
-    """(figures, per-scene rows) of a run's last evaluation."""
+def run_figures(run_dir: Path, reward: RewardConfig | None = None) -> tuple[dict[str, Any], dict[str, dict]]:
+    """(figures, per-scene rows) of a run's last evaluation; with ``reward``, each row's
+    ``total`` (and the figures' ``reward``) rescored under it."""
     stage = last_stage(run_dir)
     metrics = json.loads((run_dir / "summary.json").read_text())["stages"][stage]
     block = metrics[PROTOCOL]
     figures = {k: block.get(k) for k in FIGURES}
-    figures.update(reward=metrics["reward"]["total"], valid_rate=metrics["valid_rate"], stage=stage)
+    own = metrics["reward"]["total"]
+    figures.update(reward=own, reward_own=own, valid_rate=metrics["valid_rate"], stage=stage)
     figures.update(train_compute(run_dir / "metrics.jsonl"))
     rows_path = run_dir / "eval" / stage / "per_sample.jsonl"
     rows = {r["id"]: r for r in map(json.loads, rows_path.read_text().splitlines())}
+    if reward is not None and not reward.custom and rows:
+        rescore(rows, reward)
+        figures["reward"] = statistics.fmean(r["total"] for r in rows.values())
     return figures, rows
+
+
+def rescore(rows: dict[str, dict], reward: RewardConfig) -> None:
+    """Each row's ``total`` under ``reward``, from the unweighted terms it records."""
+    ordered = list(rows.values())
+    terms = {name: np.array([r[name] for r in ordered], dtype=np.float64) for name in TERMS}
+    valid = np.array([r["valid"] for r in ordered], dtype=bool)
+    fmt = np.array([r["format"] for r in ordered], dtype=np.float64)
+    totals, _, _ = combine_terms(terms, valid, fmt, reward)
+    for row, total in zip(ordered, totals.tolist(), strict=True):
+        row["total"] = total
 
 
 def train_compute(metrics_path: Path) -> dict[str, float]:
@@ -82,12 +109,15 @@ def paired(rows: dict[str, dict], base: dict[str, dict]) -> tuple[list[float], l
 def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
     """Figures per variant (mean over seeds, and the seed spread) with paired differences."""
     report: dict[str, Any] = {"sweep": sweep.name, "baseline": sweep.baseline, "seeds": sweep.seeds}
+    configs = sweep.configs()
+    yardstick = configs[sweep.run_of(sweep.baseline, sweep.seeds[0]).key].reward
+    report["reward_weights"] = dict(yardstick.weights)
     variants = {}
     for name, variant in sweep.variants.items():
         per_seed, d_reward, d_l2 = [], [], []
         for seed in sweep.seeds:
-            figures, rows = run_figures(Path(sweep.run_of(name, seed).output_dir))
-            _, base_rows = run_figures(Path(sweep.run_of(sweep.baseline, seed).output_dir))
+            figures, rows = run_figures(Path(sweep.run_of(name, seed).output_dir), yardstick)
+            _, base_rows = run_figures(Path(sweep.run_of(sweep.baseline, seed).output_dir), yardstick)
             r, l2 = paired(rows, base_rows)
             per_seed.append(figures)
             d_reward += r
@@ -106,7 +136,7 @@ def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
 
 def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for key in (*FIGURES, "reward", "valid_rate", "train_steps", "train_s", "train_tokens"):
+    for key in (*FIGURES, "reward", "reward_own", "valid_rate", "train_steps", "train_s", "train_tokens"):
         values = [f[key] for f in per_seed if f[key] is not None]
         out[key] = statistics.fmean(values) if values else None
         if len(values) > 1:
@@ -137,7 +167,7 @@ def markdown(report: dict[str, Any]) -> str:
     head = (
         "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg |"
         + (" L2 avg seed s.d. |" if spread else "")
-        + " collision avg | reward | Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 |"
+        + " collision avg | reward (baseline's) | Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 |"
         " paper | agrees | steps | train s |"
     )
     lines = [head, "|" + "---|" * (17 if spread else 16)]
