@@ -19,6 +19,7 @@ data:
   scene_hints: true     # the tiny vision tower cannot learn the cues in minutes
 learner:
   backend: torch        # the same learner; plain torch is ~1.7x faster than ZeRO-3 in one process
+  prefix_sharing: true  # each prompt once per group in the reference and update passes (~2x faster)
 sft:
   steps: 600
   batch_size: 16

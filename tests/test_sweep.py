@@ -169,3 +169,13 @@ def test_every_variant_is_scored_with_the_baselines_reward():
     assert rows["b"]["total"] == 0.0
     rescore(rows, RewardConfig(weights={"pos": 0.0}))  # a no_pos variant's own reward
     assert rows["a"]["total"] == pytest.approx(1.0 + 1.0 / (1.0 + 2.0))
+
+
+def test_a_direction_counts_only_beyond_two_standard_errors():
+    from r2dist.sweep.report import significant
+
+    assert significant({"mean": 0.03, "se": 0.01, "n": 9})
+    assert significant({"mean": -0.03, "se": 0.01, "n": 9})
+    assert not significant({"mean": 0.019, "se": 0.01, "n": 9})
+    assert not significant({"mean": 0.5, "se": None, "n": 1})
+    assert not significant({"mean": None, "se": None, "n": 0})

@@ -145,16 +145,29 @@ def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
 
 
 def _agreement(report: dict[str, Any], sweep: Sweep) -> None:
-    """Whether each variant moves L2 the way the paper's table does (vs the same baseline)."""
+    """Whether each variant moves L2 the way the paper's table does (vs the same baseline).
+
+    ``agrees`` is "yes" or "no" only for an effect beyond two standard errors of its
+    paired difference, and "n.s." otherwise: a sign inside the noise agrees with nothing.
+    """
     base = report["variants"][sweep.baseline]["paper_l2"]
     for name, v in report["variants"].items():
-        ours = v["vs_baseline"]["l2_m"]["mean"]
-        if name == sweep.baseline or base is None or v["paper_l2"] is None or ours is None:
+        stat = v["vs_baseline"]["l2_m"]
+        v["significant"] = significant(stat) if name != sweep.baseline else None
+        if name == sweep.baseline or base is None or v["paper_l2"] is None or stat["mean"] is None:
             v["paper_direction"] = v["agrees"] = None
             continue
-        theirs = v["paper_l2"] - base
+        theirs, ours = v["paper_l2"] - base, stat["mean"]
         v["paper_direction"] = _arrow(theirs)
-        v["agrees"] = (theirs == 0 and abs(ours) < 1e-9) or (theirs * ours > 0)
+        if not v["significant"]:
+            v["agrees"] = "n.s."
+        else:
+            v["agrees"] = "yes" if theirs * ours > 0 else "no"
+
+
+def significant(stat: dict) -> bool:
+    """A paired mean difference beyond two of its standard errors (about 5 % two-sided)."""
+    return stat["mean"] is not None and stat["se"] is not None and abs(stat["mean"]) > 2 * stat["se"]
 
 
 def _arrow(delta: float) -> str:
@@ -179,9 +192,9 @@ def markdown(report: dict[str, Any]) -> str:
             *([_num(f.get("l2_avg_seed_std"))] if spread else []),
             _num(f["collision_avg"], ".2f"), _num(f["reward"]),
             _pm(d["reward"]), _pm(d["l2_m"]),
-            "" if name == report["baseline"] or ours is None else _arrow(ours),
-            _num(v["paper_l2"], ".2f"), v["paper_direction"] or "",
-            {True: "yes", False: "no", None: ""}[v["agrees"]],
+            "" if name == report["baseline"] or ours is None
+            else _arrow(ours) if v["significant"] else "≈",
+            _num(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
             _num(f["train_steps"], ".0f"), _num(f["train_s"], ".0f"),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
@@ -215,6 +228,9 @@ def plots(report: dict[str, Any], out: Path) -> list[Path]:
         stats = [report["variants"][n]["vs_baseline"]["l2_m"] for n in names]
         fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(names), 3.2))
         ax.bar(names, [s["mean"] or 0.0 for s in stats], yerr=[s["se"] or 0.0 for s in stats], capsize=4)
+        for i, stat in enumerate(stats):
+            if stat["mean"] is None:  # no scene answered validly by both runs
+                ax.text(i, 0.0, "no valid\nanswers", ha="center", va="bottom", fontsize=8)
         ax.axhline(0.0, color="black", linewidth=0.8)
         ax.set_ylabel(f"Δ L2 vs {report['baseline']} (m)")
         ax.set_title(group)

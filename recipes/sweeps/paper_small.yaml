@@ -2,10 +2,13 @@
 #   python -m r2dist.sweep recipes/sweeps/paper_small.yaml
 # Every variant is evaluated on the same 1,000 held-out synthetic scenes and paired with
 # sft_grpo (the local recipe: SFT 600 steps, then GRPO 100 steps with G = 8).
-# Not yet run end to end: its wall time on this machine is still to be measured.
+# Ran end to end in 86 min on the 2-core machine: docs/ablations.md.
 name: paper_small
 recipe: local
-overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false]
+# learner.prefix_sharing is pinned off: the results in docs/ablations.md ran before the
+# local recipe turned it on; with it on, GRPO trials are ~1.4x faster and their numbers
+# equal these to float rounding, not bit for bit.
+overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=false]
 seeds: [0]
 baseline: sft_grpo
 # Two one-CPU trials at once: on 2 cores at this model size that is ~1.4x the throughput
