@@ -121,6 +121,14 @@ CONSTRAINTS="$VENV_DIR/vllm-api-constraints.txt"
 REQS="$VENV_DIR/vllm-api-requirements.txt"
 # Every pip install below gets this file: torch stays the local CPU build.
 printf 'torch==%s\n' "$TORCH_VERSION" > "$CONSTRAINTS"
+# The registries this runs against published opentelemetry-exporter-otlp 1.45.3
+# without its opentelemetry-exporter-otlp-proto-grpc 1.45.3, and pip stops at the
+# missing pin instead of backtracking: hold the family at 1.45.2, the last complete
+# release seen (what every earlier build of this environment resolved to).
+for pkg in api sdk proto exporter-otlp exporter-otlp-proto-grpc exporter-otlp-proto-http \
+  exporter-otlp-proto-common; do
+  printf 'opentelemetry-%s==1.45.2\n' "$pkg" >> "$CONSTRAINTS"
+done
 PIP=("$VPY" -m pip install -c "$CONSTRAINTS")
 
 log "installing torch==$TORCH_VERSION (CPU) and packaging"
