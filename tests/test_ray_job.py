@@ -33,7 +33,10 @@ def _free_port() -> int:
 
 
 def _ray_cli() -> str:
-    return str(Path(sys.executable).with_name("ray"))
+    """The ``ray`` CLI beside this interpreter, else the one on PATH (a virtual
+    environment that reuses the system's site-packages has none of its own)."""
+    beside = Path(sys.executable).with_name("ray")
+    return str(beside) if beside.exists() else shutil.which("ray") or str(beside)
 
 
 def _wait_for_dashboard(url: str, head: subprocess.Popen, timeout_s: float = 120.0) -> None:
