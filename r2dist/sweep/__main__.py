@@ -34,21 +34,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    concurrent = args.max_concurrent or sweep.max_concurrent
+    cpus = args.cpus_per_trial or sweep.cpus_per_trial
     if args.dry_run:
         for run in (*sweep.shared_runs, *sweep.variant_runs):
             cfg = configs[run.key]
             print(f"{run.key}: recipe={run.recipe} stages={cfg.stages} {' '.join(run.overrides)}")
         print(f"{len(configs)} runs; baseline {sweep.baseline}; output {out}")
-        print(f"trials at once: {args.max_concurrent or sweep.max_concurrent}, "
-              f"CPUs each: {args.cpus_per_trial or sweep.cpus_per_trial}")  # fmt: skip
+        print(f"trials at once: {concurrent}, CPUs each: {cpus}")
         return 0
     from r2dist.sweep.report import write_report
     from r2dist.sweep.runner import SweepRunError, run_sweep
 
     out.mkdir(parents=True, exist_ok=True)
     try:
-        concurrent = args.max_concurrent or sweep.max_concurrent
-        run_sweep(sweep, out, concurrent, args.cpus_per_trial or sweep.cpus_per_trial)
+        run_sweep(sweep, out, concurrent, cpus)
     except SweepRunError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

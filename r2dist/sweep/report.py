@@ -109,16 +109,18 @@ def paired(rows: dict[str, dict], base: dict[str, dict]) -> tuple[list[float], l
 def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
     """Figures per variant (mean over seeds, and the seed spread) with paired differences."""
     report: dict[str, Any] = {"sweep": sweep.name, "baseline": sweep.baseline, "seeds": sweep.seeds}
-    configs = sweep.configs()
-    yardstick = configs[sweep.run_of(sweep.baseline, sweep.seeds[0]).key].reward
+    yardstick = sweep.config(sweep.run_of(sweep.baseline, sweep.seeds[0])).reward
     report["reward_weights"] = dict(yardstick.weights)
+    base_rows = {
+        seed: run_figures(Path(sweep.run_of(sweep.baseline, seed).output_dir), yardstick)[1]
+        for seed in sweep.seeds
+    }
     variants = {}
     for name, variant in sweep.variants.items():
         per_seed, d_reward, d_l2 = [], [], []
         for seed in sweep.seeds:
             figures, rows = run_figures(Path(sweep.run_of(name, seed).output_dir), yardstick)
-            _, base_rows = run_figures(Path(sweep.run_of(sweep.baseline, seed).output_dir), yardstick)
-            r, l2 = paired(rows, base_rows)
+            r, l2 = paired(rows, base_rows[seed])
             per_seed.append(figures)
             d_reward += r
             d_l2 += l2

@@ -89,15 +89,16 @@ class Sweep:
         name = v.shared or variant
         return next(r for r in runs if r.name == name and r.seed == seed)
 
+    def config(self, run: Run) -> Config:
+        """One run's resolved, validated config; an error names the file and the run."""
+        try:
+            return load_config(run.recipe, list(run.overrides))
+        except ValueError as exc:
+            raise SweepError(f"{self.path}: {run.key}: {exc}") from None
+
     def configs(self) -> dict[str, Config]:
         """Every run's resolved, validated config (what --dry-run checks)."""
-        out = {}
-        for run in (*self.shared_runs, *self.variant_runs):
-            try:
-                out[run.key] = load_config(run.recipe, list(run.overrides))
-            except ValueError as exc:
-                raise SweepError(f"{self.path}: {run.key}: {exc}") from None
-        return out
+        return {run.key: self.config(run) for run in (*self.shared_runs, *self.variant_runs)}
 
 
 def load_sweep(path: str | Path, out: str | Path) -> Sweep:
