@@ -40,7 +40,7 @@ def choices() -> dict[str, tuple[Any, ...]]:
     from r2dist.data.prompts import COT_STYLES, PROMPT_STYLES
     from r2dist.driving.metrics import PROTOCOLS
     from r2dist.rewards.physics import STEERINGS, TRANSFORMS
-    from r2dist.sync.backends import BACKENDS
+    from r2dist.sync.backends import ENGINES
 
     return {
         "runtime": ("local", "ray"),
@@ -50,7 +50,7 @@ def choices() -> dict[str, tuple[Any, ...]]:
         "data.prompt_style": PROMPT_STYLES,
         "model.dtype": ("float32", "bfloat16"),  # what the learners run (DeepSpeed's bf16 flag)
         "model.attn_implementation": ("sdpa", "sdpa_gqa", "eager", "flash_attention_2"),
-        "rollout.engine": tuple(dict.fromkeys(engine for engine, _ in BACKENDS.values())),
+        "rollout.engine": ENGINES,
         "reward.transform": TRANSFORMS,
         "reward.steering": STEERINGS,
         "algorithm.advantage_std": tuple(STD_MODES),

@@ -8,13 +8,18 @@ and the learner see the same pixels and the same number of image tokens.
 Colocated with the learner (``rollout.sleep_when_idle``), the engine sleeps
 after each ``generate`` (level 2: weights and KV cache dropped), wakes its
 weights alone to receive a sync, and wakes fully for the next ``generate``.
-Weights arrive through vLLM's own weight transfer (``ipc`` when colocated,
-``nccl`` otherwise; the sender side is ``r2dist.sync``).
+Weights arrive through vLLM's own weight transfer: on GPUs vLLM's ``ipc`` (colocated)
+or ``nccl``; on vLLM's CPU build r2dist's ``shm`` or ``broadcast``, registered with
+vLLM as weight-transfer engines (``r2dist.sync.vllm_plugin``). The sender side is
+``r2dist.sync`` either way; under ``runtime=local`` the learner's weights go through
+the ``shm`` engine from this process.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,7 +36,11 @@ from r2dist.rollout.vllm_inputs import (
     to_generations,
     vllm_prompt,
 )
-from r2dist.sync.buckets import check_version
+from r2dist.sync.backends import transfer_backend
+from r2dist.sync.buckets import check_version, pack, plan_for
+from r2dist.sync.receivers import own_handle
+from r2dist.sync.shared_memory import SharedBuffer, buffer_path
+from r2dist.sync.vllm_plugin import VLLM_CPU_BACKENDS
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +98,25 @@ def ensure_full_processor(model_dir: str | Path) -> bool:
     return True
 
 
+def weight_transfer_backend(cfg: Config) -> str:
+    """The vLLM weight-transfer engine this run's engines are built with."""
+    if cfg.runtime == "local":
+        return VLLM_CPU_BACKENDS["shm"]  # the learner is in this process: hand it a file
+    backend = transfer_backend(cfg)
+    return VLLM_CPU_BACKENDS.get(backend, backend)
+
+
+def engine_environment(backend: str) -> dict[str, str]:
+    """Variables vLLM's engine-core process needs for ``backend``.
+
+    vLLM msgpack-encodes ``update_weights`` arguments for its engine-core process
+    and refuses the ``type`` and ``torch.dtype`` objects inside CUDA IPC handles
+    unless insecure serialization is allowed; the engine process is the trainer's
+    own child here, so nothing untrusted is decoded.
+    """
+    return {"VLLM_ALLOW_INSECURE_SERIALIZATION": "1"} if backend == "ipc" else {}
+
+
 def llm_kwargs(cfg: Config, model_path: str | Path, enforce_eager: bool = False) -> dict[str, Any]:
     """Everything r2dist passes to ``vllm.LLM`` (checked against vLLM's ``EngineArgs``
     by tools/check_vllm_api.py)."""
@@ -103,7 +131,7 @@ def llm_kwargs(cfg: Config, model_path: str | Path, enforce_eager: bool = False)
         enable_prefix_caching=True,
         max_model_len=max_model_len(model_path, r.max_new_tokens),
         limit_mm_per_prompt={"image": 1, "video": 0},
-        weight_transfer_config={"backend": "ipc" if cfg.ray.colocate else "nccl"},
+        weight_transfer_config={"backend": weight_transfer_backend(cfg)},
         enforce_eager=enforce_eager,
         # Behaviour log-probs of the distribution sampled from (after temperature), as the
         # HF engine's: what an asynchronous learner's importance weight divides by.
@@ -120,16 +148,23 @@ class VLLMRolloutEngine:
         model_path: str | Path,
         processor: VisionTextProcessor,
         enforce_eager: bool = False,
+        device_key: int = 0,
     ):
         vllm = import_vllm()
         if Path(model_path).is_dir():
             ensure_full_processor(model_path)
-        self.llm = vllm.LLM(**llm_kwargs(cfg, model_path, enforce_eager))
+        kwargs = llm_kwargs(cfg, model_path, enforce_eager)
+        self.backend = kwargs["weight_transfer_config"]["backend"]
+        os.environ.update(engine_environment(self.backend))  # the engine core inherits it
+        self.llm = vllm.LLM(**kwargs)
         self._sampling_params = vllm.SamplingParams
         self.processor = processor
         self.sleep_when_idle = cfg.rollout.sleep_when_idle
         self.weight_version = 0
+        self.device_key = device_key  # placement bundle: picks this engine's shm handle
+        self.bucket_bytes = int(cfg.ray.sync_bucket_mb * 2**20)
         self._asleep: set[str] = set()
+        self._transfer_ready = False
 
     # ----------------------------------------------------------------- generation
 
@@ -185,13 +220,29 @@ class VLLMRolloutEngine:
     # ----------------------------------------------------------------- weight sync
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> None:
-        raise NotImplementedError(
-            "rollout.engine=vllm syncs through vLLM's weight transfer, which runs under "
-            "runtime=ray (learner and engine in their own processes)"
-        )
+        """An in-process sync (``runtime=local``): the weights go bucket by bucket through
+        one shared-memory file into the ``r2dist_shm`` engine, across vLLM's process
+        boundary like a Ray sync."""
+        if self.backend != VLLM_CPU_BACKENDS["shm"]:
+            raise RuntimeError(f"load_weights needs the r2dist_shm transfer; this engine has {self.backend}")
+        if not self._transfer_ready:
+            self.init_weight_transfer_engine({"backend": "shm"})
+        named = [(name, t.detach().cpu()) for name, t in weights.items()]
+        plan = plan_for(named, self.bucket_bytes)
+        tensors = dict(named)
+        buffer = SharedBuffer(buffer_path(uuid.uuid4().hex, self.device_key), max(s.nbytes for s in plan))
+        try:
+            self.start_weight_update(version)
+            for spec in plan:
+                handle = buffer.write(pack(spec, [tensors[n] for n in spec.names]))
+                self.update_weights({"bucket": spec.as_plain(), "handles": {self.device_key: handle}})
+            self.finish_weight_update(version)
+        finally:
+            buffer.close()
 
     def init_weight_transfer_engine(self, init_info: dict[str, Any]) -> None:
         self.llm.init_weight_transfer_engine({"init_info": init_info})
+        self._transfer_ready = True
 
     def start_weight_update(self, version: int) -> None:
         check_version(version, self.weight_version)
@@ -199,12 +250,24 @@ class VLLMRolloutEngine:
         self.llm.start_weight_update()
 
     def update_weights(self, update_info: dict[str, Any]) -> None:
-        self.llm.update_weights({"update_info": update_info})
+        self.llm.update_weights({"update_info": self._engine_update_info(update_info)})
+
+    def _engine_update_info(self, update_info: dict[str, Any]) -> dict[str, Any]:
+        """What the engine-core process needs of a chunk: r2dist's CPU engines get their
+        own handle or the version held (plain data: it crosses vLLM's msgpack boundary);
+        vLLM's own engines get the chunk as sent."""
+        if self.backend == VLLM_CPU_BACKENDS["shm"]:
+            return {"bucket": update_info["bucket"], "handle": own_handle(update_info, self.device_key)}
+        if self.backend == VLLM_CPU_BACKENDS["broadcast"]:
+            return {**update_info, "current": self.weight_version}
+        return update_info
 
     def finish_weight_update(self, version: int) -> None:
         self.llm.finish_weight_update(weight_version=str(version))
-        # Cached KV blocks were computed by the old weights.
+        # Cached KV blocks and image embeddings (vLLM keys the encoder's output by the
+        # image's hash) were computed by the old weights.
         self.llm.reset_prefix_cache()
+        self.llm.llm_engine.reset_encoder_cache()
         self.weight_version = version
 
 

@@ -53,15 +53,20 @@ class SharedMemoryReceiver:
         self.device_key = device_key
 
     def receive(self, update_info, version, current):
-        handles = update_info["handles"]
-        if self.device_key not in handles:
-            raise RuntimeError(
-                f"no learner rank shares this engine's placement bundle {self.device_key} "
-                f"(the sync carries {sorted(handles)}): a handle backend needs a learner "
-                "rank beside every engine"
-            )
         spec = BucketSpec.from_plain(update_info["bucket"])
-        return unpack(spec, open_handle(handles[self.device_key]))
+        return unpack(spec, open_handle(own_handle(update_info, self.device_key)))
+
+
+def own_handle(update_info: Mapping[str, Any], device_key: int) -> list:
+    """The handle of the learner rank's copy on this engine's device (bundle ``device_key``)."""
+    handles = update_info["handles"]
+    if device_key not in handles:
+        raise RuntimeError(
+            f"no learner rank shares this engine's placement bundle {device_key} "
+            f"(the sync carries {sorted(handles)}): a handle backend needs a learner "
+            "rank beside every engine"
+        )
+    return handles[device_key]
 
 
 def receiver_for(init_info: Mapping[str, Any], device_key: int) -> Receiver:

@@ -23,7 +23,7 @@ def build_engine(
         # The only import of vLLM: a CPU install never reaches it.
         from r2dist.rollout.vllm_engine import VLLMRolloutEngine
 
-        return VLLMRolloutEngine(cfg, model_path, store.processor)
+        return VLLMRolloutEngine(cfg, model_path, store.processor, device_key=device_key)
     from r2dist.rollout.hf_engine import HFRolloutEngine
 
     model = load_model(model_path, cfg.model).to(worker_device())
