@@ -5,6 +5,8 @@ temperature 1 with nucleus sampling too (the draws consume the generator alike).
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from ray_fixtures import build_world, tiny_config
@@ -31,8 +33,11 @@ def uneven_prompts(worker: RolloutWorker) -> list[EncodedPrompt]:
     lengths, so that left padding and its positions are exercised."""
     prompts = worker.store.encode("train", IDS)
     short = prompts[1]
-    prompts[1] = EncodedPrompt(
-        short.input_ids[:30] + short.input_ids[36:], short.pixel_values, short.image_grid_thw
+    assert not any(short.mm_token_type_ids[30:36])  # text tokens, after the image
+    prompts[1] = dataclasses.replace(
+        short,
+        input_ids=short.input_ids[:30] + short.input_ids[36:],
+        mm_token_type_ids=short.mm_token_type_ids[:30] + short.mm_token_type_ids[36:],
     )
     return prompts
 

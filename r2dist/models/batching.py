@@ -2,6 +2,9 @@
 
 Generation pads on the left (new tokens append on the right for every row);
 learner forwards pad on the right. Shapes are written as in the docstrings.
+Every batch carries its rows' M-RoPE ``position_ids`` [3, B, L]
+(r2dist.models.positions): padding takes position 0, as transformers'
+``get_rope_index`` gives it, and is masked.
 """
 
 from __future__ import annotations
@@ -11,17 +14,21 @@ from dataclasses import dataclass
 
 import torch
 
+from r2dist.models.positions import following
 from r2dist.models.processor import EncodedPrompt
 
 
 @dataclass
 class GenerationInputs:
-    """input_ids, attention_mask: [B, Lp] left-padded; pixel_values: [sum P, D]; image_grid_thw: [B, 3]."""
+    """input_ids, attention_mask: [B, Lp] left-padded; pixel_values: [sum P, D]; image_grid_thw: [B, 3];
+    position_ids: [3, B, Lp]. ``generate`` given these positions places each new token
+    at the previous one's + 1 in every section: the prompt's M-RoPE max + 1 on."""
 
     input_ids: torch.Tensor
     attention_mask: torch.Tensor
     pixel_values: torch.Tensor
     image_grid_thw: torch.Tensor
+    position_ids: torch.Tensor
 
     def as_kwargs(self) -> dict[str, torch.Tensor]:
         return dict(vars(self))
@@ -35,7 +42,8 @@ class GenerationInputs:
 class SequenceBatch:
     """Prompt + response rows for a learner forward.
 
-    input_ids, attention_mask: [N, L] right-padded.
+    input_ids, attention_mask: [N, L] right-padded; position_ids: [3, N, L], the
+    response's tokens from the prompt's M-RoPE max + 1 on.
     pixel_values: [sum P, D]; image_grid_thw: [N, 3].
     Response layout [N, R], R the longest response: ``response_ids[i, j]`` is token j
     of row i's response, predicted by the logits at ``logit_positions[i, j]`` (the
@@ -47,6 +55,7 @@ class SequenceBatch:
     attention_mask: torch.Tensor
     pixel_values: torch.Tensor
     image_grid_thw: torch.Tensor
+    position_ids: torch.Tensor
     logit_positions: torch.Tensor
     response_ids: torch.Tensor
     response_mask: torch.Tensor
@@ -73,6 +82,7 @@ class SequenceBatch:
             "attention_mask": self.attention_mask,
             "pixel_values": self.pixel_values,
             "image_grid_thw": self.image_grid_thw,
+            "position_ids": self.position_ids,
             "logits_to_keep": self.logit_positions,
         }
 
@@ -81,14 +91,17 @@ def generation_inputs(prompts: Sequence[EncodedPrompt], pad_id: int) -> Generati
     width = max(len(p.input_ids) for p in prompts)
     ids = torch.full((len(prompts), width), pad_id, dtype=torch.long)
     mask = torch.zeros((len(prompts), width), dtype=torch.long)
+    positions = torch.zeros((3, len(prompts), width), dtype=torch.long)
     for row, p in enumerate(prompts):
         ids[row, width - len(p.input_ids) :] = torch.tensor(p.input_ids)
         mask[row, width - len(p.input_ids) :] = 1
+        positions[:, row, width - len(p.input_ids) :] = p.positions
     return GenerationInputs(
         ids,
         mask,
         torch.cat([p.pixel_values for p in prompts]),
         torch.cat([p.image_grid_thw for p in prompts]),
+        positions,
     )
 
 
@@ -109,6 +122,7 @@ def sequence_batch(
     width, longest = max(lengths), max(len(r) for r in responses)
     ids = torch.full((n, width), pad_id, dtype=torch.long)
     mask = torch.zeros((n, width), dtype=torch.long)
+    rope = torch.zeros((3, n, width), dtype=torch.long)
     positions = torch.zeros((n, longest), dtype=torch.long)
     targets = torch.full((n, longest), pad_id, dtype=torch.long)
     target_mask = torch.zeros((n, longest), dtype=torch.bool)
@@ -116,6 +130,8 @@ def sequence_batch(
         n_prompt, n_resp = len(p.input_ids), len(r)
         ids[row, : lengths[row]] = torch.tensor(list(p.input_ids) + list(r))
         mask[row, : lengths[row]] = 1
+        prompt_positions = p.positions
+        rope[:, row, : lengths[row]] = torch.cat([prompt_positions, following(prompt_positions, n_resp)], 1)
         # Token j of the response sits at n_prompt + j; the logits before it predict it.
         positions[row] = torch.arange(longest).clamp(max=max(n_resp - 1, 0)) + n_prompt - 1
         targets[row, :n_resp] = torch.tensor(list(r))
@@ -125,6 +141,7 @@ def sequence_batch(
         mask,
         torch.cat([p.pixel_values for p in prompts]),
         torch.cat([p.image_grid_thw for p in prompts]),
+        rope,
         positions,
         targets,
         target_mask,

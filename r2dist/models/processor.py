@@ -16,6 +16,8 @@ from PIL import Image
 from transformers import AutoTokenizer, PreTrainedTokenizerBase
 from transformers.models.qwen2_vl import Qwen2VLImageProcessorPil
 
+from r2dist.models.positions import mrope_positions, token_types
+
 IMAGE_PAD = "<|image_pad|>"
 # Tokens a policy must never emit: a sampled image pad would break the next
 # forward ("image features and image tokens do not match").
@@ -27,11 +29,21 @@ class EncodedPrompt:
     """One prompt ready for the model.
 
     input_ids: [L]; pixel_values: [P, C*T*ps*ps] patches; image_grid_thw: [1, 3].
+    mm_token_type_ids: [L], 1 at the image's tokens; merge_size: patches merged per
+    token side, what turns the patch grid into the image's token grid. Both fix
+    the prompt's M-RoPE ``positions`` (r2dist.models.positions).
     """
 
     input_ids: list[int]
     pixel_values: torch.Tensor
     image_grid_thw: torch.Tensor
+    mm_token_type_ids: list[int]
+    merge_size: int
+
+    @property
+    def positions(self) -> torch.Tensor:
+        """[3, L] the prompt's M-RoPE positions, as Qwen2.5-VL and vLLM give them."""
+        return mrope_positions(self.mm_token_type_ids, self.image_grid_thw, self.merge_size)
 
 
 class VisionTextProcessor:
@@ -72,7 +84,8 @@ class VisionTextProcessor:
             )
         text = text.replace(IMAGE_PAD, IMAGE_PAD * num_image_tokens)
         ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
-        return EncodedPrompt(ids, vision["pixel_values"], grid)
+        types = token_types(ids, self.image_token_id)
+        return EncodedPrompt(ids, vision["pixel_values"], grid, types, merge)
 
     def encode_response(self, text: str) -> list[int]:
         """Response tokens as the model must emit them, closed by the end token."""

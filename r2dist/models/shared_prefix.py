@@ -10,10 +10,10 @@ Gradients flow back through the gathered cache to the one prompt forward, so
 the loss, its gradient and every log-prob equal the plain forward's up to float
 rounding (tests/test_shared_prefix.py).
 
-Positions: the learner's plain forward gives token k of a row position k (no
-``mm_token_type_ids``: the same 1-D positions in every rotary section), so a
-prompt token keeps its index along the left-padded mask and response token j
-of a row whose prompt has P tokens sits at P + j.
+Positions: M-RoPE, as in the plain forward (r2dist.models.positions). The
+prompts run with their own positions (left-padded); response token j of a row
+sits at its prompt's largest position + 1 + j in every section (the prompt's
+length + its rope delta + j), whichever prompt of the batch it answers.
 
 Needs the model's cache: not with gradient checkpointing (HF turns the cache off
 when it recomputes layers), which ``validate`` refuses.
@@ -35,7 +35,9 @@ class SharedPrefixBatch:
     """K prompts and the N rows answering them.
 
     prompt_ids, prompt_mask: [K, W] left-padded; pixel_values: [sum P, D];
-    image_grid_thw: [K, 3]; prompt_lengths: [K].
+    image_grid_thw: [K, 3]; prompt_positions: [3, K, W], M-RoPE;
+    response_start: [K], the position of a response's first token (the prompt's
+    largest position + 1).
     row_prompt: [N], the prompt of each row. response_ids, response_mask: [N, R]
     right-padded (the pad past a response's end is masked), as ``SequenceBatch``'s.
     """
@@ -44,7 +46,8 @@ class SharedPrefixBatch:
     prompt_mask: torch.Tensor
     pixel_values: torch.Tensor
     image_grid_thw: torch.Tensor
-    prompt_lengths: torch.Tensor
+    prompt_positions: torch.Tensor
+    response_start: torch.Tensor
     row_prompt: torch.Tensor
     response_ids: torch.Tensor
     response_mask: torch.Tensor
@@ -85,16 +88,12 @@ def shared_prefix_batch(
         inputs.attention_mask,
         inputs.pixel_values,
         inputs.image_grid_thw,
-        torch.tensor([len(p.input_ids) for p in prompts]),
+        inputs.position_ids,
+        torch.tensor([int(p.positions.max()) + 1 for p in prompts]),
         torch.tensor(list(row_prompt), dtype=torch.long),
         ids,
         mask,
     )
-
-
-def _rotary(text: torch.Tensor) -> torch.Tensor:
-    """[B, L] text positions as Qwen2.5-VL's [4, B, L] (text, then the three rotary sections)."""
-    return torch.cat([text[None], text[None].expand(3, -1, -1)])
 
 
 def shared_prefix_logits(model: torch.nn.Module, batch: SharedPrefixBatch) -> torch.Tensor:
@@ -104,25 +103,24 @@ def shared_prefix_logits(model: torch.nn.Module, batch: SharedPrefixBatch) -> to
     ``model`` is the HF model or an engine that forwards its keywords to it.
     """
     mask = batch.prompt_mask
-    text = (mask.cumsum(-1) - 1).masked_fill(mask == 0, 1)
     prompt_out = model(
         input_ids=batch.prompt_ids,
         attention_mask=mask,
         pixel_values=batch.pixel_values,
         image_grid_thw=batch.image_grid_thw,
-        position_ids=_rotary(text),
+        position_ids=batch.prompt_positions,
         use_cache=True,
         logits_to_keep=1,
     )
     cache = prompt_out.past_key_values
     cache.batch_select_indices(batch.row_prompt)  # each row gets its prompt's keys and values
     rows = batch.row_prompt
-    start = batch.prompt_lengths[rows]
+    start = batch.response_start[rows]
     steps = torch.arange(batch.response_ids.shape[1], device=start.device)
     response_out = model(
         input_ids=batch.response_ids,
         attention_mask=torch.cat([mask[rows], batch.response_mask.to(mask.dtype)], dim=1),
-        position_ids=_rotary(start[:, None] + steps[None]),
+        position_ids=(start[:, None] + steps[None]).expand(3, -1, -1),
         past_key_values=cache,
         use_cache=True,
     )

@@ -76,6 +76,7 @@ class HFRolloutEngine:
         out = self.model.generate(
             input_ids=inputs.input_ids.repeat_interleave(n, dim=0),
             attention_mask=inputs.attention_mask.repeat_interleave(n, dim=0),
+            position_ids=inputs.position_ids.repeat_interleave(n, dim=1),
             past_key_values=self._shared_prefill(inputs, n, params.max_new_tokens),
             max_new_tokens=params.max_new_tokens,
             eos_token_id=self.stop_ids,
@@ -103,26 +104,22 @@ class HFRolloutEngine:
 
         ``generate`` then runs the uncached last token as its first step, so it samples
         from the logits a prefill of n copies would give, drawing from the generator in
-        the same order. Positions are the ones ``generate`` gives a prompt without
-        ``mm_token_type_ids``: counted along the left-padded mask, alike in the three
-        rotary sections; the model's cached rotary offsets are cleared so that
-        ``generate`` derives them for the n x prompts rows.
+        the same order. Positions are the prompts' M-RoPE ones (``inputs.position_ids``):
+        ``generate`` is given them too, so its first step runs the last prompt token at
+        its own position and every decode step the previous position + 1, the
+        positions vLLM gives them (``generate``'s own rope deltas are never used).
         """
-        mask = inputs.attention_mask[:, :-1]
-        text = (mask.cumsum(-1) - 1).masked_fill(mask == 0, 1)
-        positions = torch.cat([text[None], text[None].expand(3, -1, -1)])
         out = self.model(
             input_ids=inputs.input_ids[:, :-1],
-            attention_mask=mask,
+            attention_mask=inputs.attention_mask[:, :-1],
             pixel_values=inputs.pixel_values,
             image_grid_thw=inputs.image_grid_thw,
-            position_ids=positions,
+            position_ids=inputs.position_ids[..., :-1],
             use_cache=True,
             logits_to_keep=1,
         )
         shared = out.past_key_values
         shared.batch_repeat_interleave(n)
-        self.model.model.rope_deltas = None
         cache = StaticCache(self.model.config, max_cache_len=inputs.input_ids.shape[1] + max_new_tokens)
         for layer_idx, layer in enumerate(shared.layers):
             cache.update(layer.keys, layer.values, layer_idx)
