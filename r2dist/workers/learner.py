@@ -134,7 +134,7 @@ class Learner:
                 self.reference.to(self.device)
         self.skipped_steps = 0
         # A vLLM engine on this GPU generates while the learner waits: park the
-        # optimizer state in CPU memory then (``after_sync``).
+        # ZeRO-3 partitions in CPU memory then (``after_sync``).
         self._parks = cfg.ray.colocate and cfg.rollout.engine == "vllm"
         self._parked = False
         self._peaks: dict[str, float] = {}
@@ -351,12 +351,17 @@ class Learner:
     # ----------------------------------------------------------------- device memory
 
     def before_sync(self) -> None:
-        """Return cached blocks to the driver before a sync allocates its buffers."""
+        """The parked weights back (a sync retried after a rollout worker's restart
+        follows the previous sync's ``after_sync``), and cached blocks returned to the
+        driver before the sync allocates its buffers."""
+        self._unpark()
         if torch.cuda.is_available():
             torch.cuda.empty_cache()
 
     def after_sync(self) -> None:
-        """Colocated with vLLM: optimizer state to CPU memory while the engine generates."""
+        """Colocated with vLLM: the ZeRO-3 partitions DeepSpeed can park to CPU memory
+        while the engine generates (``TrainEngine.offload_states``); every later call
+        that reads the weights reloads them first (``_unpark``)."""
         if self._parks and not self._parked:
             self.engine.offload_states()
             self._parked = True
@@ -386,6 +391,7 @@ class Learner:
     def weights(self) -> dict[str, torch.Tensor]:
         """Consolidated weights on rank 0 (``{}`` on the others under ZeRO-3), for
         export and for an in-process rollout engine."""
+        self._unpark()
         return self.engine.full_state_dict()
 
     def export(self, path: Path) -> None:
@@ -399,7 +405,7 @@ class Learner:
 
     def save(self, path: Path) -> None:
         """A checkpoint: the exported model plus the optimizer and scheduler state."""
-        self.export(path)
+        self.export(path)  # unparks: the optimizer's checkpoint reads the partitions too
         self.engine.save_state(path)
 
     def load_state(self, path: Path) -> None:

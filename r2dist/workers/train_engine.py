@@ -302,11 +302,19 @@ class DeepSpeedTrainEngine:
         return {k: v.detach() for k, v in self.model.state_dict().items()}
 
     def offload_states(self) -> None:
-        """ZeRO-3 optimizer states, fp32 master weights and gradients to CPU memory
-        while a colocated engine generates on this GPU (DeepSpeed's own offload)."""
-        if self.zero_stage == 3 and torch.cuda.is_available():
-            self.engine.offload_states()
+        """ZeRO-3's bf16 weight and gradient partitions and its gradient buckets to CPU
+        memory while a colocated engine generates on this GPU (DeepSpeed's own offload).
+
+        Those only: DeepSpeed 0.20 moves the optimizer state and the fp32 master
+        weights for its own FusedAdam alone (it asserts on any other optimizer; the
+        learner steps a client torch AdamW), so those stay. The weights are parked:
+        whatever reads them (a forward, a sync, an export) must ``reload_states`` first.
+        """
+        from deepspeed.runtime.zero.offload_config import OffloadStateTypeEnum as State
+
+        if self.zero_stage == 3:
+            self.engine.offload_states(include=[State.lp_params, State.lp_grads, State.contiguous_grad_buffer])
 
     def reload_states(self) -> None:
-        if self.zero_stage == 3 and torch.cuda.is_available():
+        if self.zero_stage == 3:
             self.engine.reload_states()
