@@ -55,6 +55,13 @@ class RolloutEngine(Protocol):
         """``n`` responses per prompt, prompt-major: result[i][j] is sample j of prompt i."""
         ...
 
+    def sleep(self) -> None:
+        """With ``rollout.sleep_when_idle``: free the device for the learner phase (vLLM's
+        level 2: weights and KV cache discarded; only a sync brings weights back).
+        Called by the controller when the learner phase begins, never between the
+        ``generate`` calls of one phase (evaluation chunks)."""
+        ...
+
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> None:
         """In-process sync: the learner's weights (HF state-dict names) in this process."""
         ...

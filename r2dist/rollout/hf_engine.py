@@ -39,8 +39,11 @@ class HFRolloutEngine:
         processor: VisionTextProcessor,
         max_batch: int = 64,
         device_key: int = 0,
+        sleep_when_idle: bool = False,
     ):
         self.model = model.eval()
+        self.sleep_when_idle = sleep_when_idle
+        self.asleep = False
         self.processor = processor
         self.max_batch = max_batch
         self.device_key = device_key  # placement bundle: picks this engine's shm handle
@@ -55,6 +58,11 @@ class HFRolloutEngine:
     def generate(
         self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
+        if self.asleep:
+            raise RuntimeError(
+                "generate on a sleeping engine: sleep level 2 discarded its weights; "
+                "sync new ones first (as vLLM after LLM.sleep(level=2))"
+            )
         # Seeded per call so that a resumed run samples what the uninterrupted one did.
         generator_state = torch.random.get_rng_state()
         torch.manual_seed(params.seed)
@@ -133,6 +141,20 @@ class HFRolloutEngine:
         text = self.processor.decode(ids)
         return Generation(ids, text, end is not None, logprobs, self.weight_version)
 
+    # ----------------------------------------------------------------- sleep mode
+
+    def sleep(self) -> None:
+        """With ``rollout.sleep_when_idle``, vLLM's level 2 made honest on the CPU: every
+        weight is overwritten with NaN and ``generate`` refuses until a sync has
+        loaded all of them again, so a path that generates after a sleep without a
+        sync fails here as it would sample garbage under vLLM."""
+        if not self.sleep_when_idle or self.asleep:
+            return
+        with torch.no_grad():
+            for param in self.model.parameters():
+                param.fill_(float("nan"))
+        self.asleep = True
+
     # ----------------------------------------------------------------- weight sync
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> None:
@@ -164,6 +186,7 @@ class HFRolloutEngine:
         if missing:
             raise RuntimeError(f"weight sync {version} left parameters unloaded: {missing[:5]}")
         self.weight_version = version
+        self.asleep = False  # every weight was loaded anew
 
     def _load(self, named: Iterable[tuple[str, torch.Tensor]]) -> None:
         named = dict(named)

@@ -6,8 +6,11 @@ resized image rebuilt from the prompt's patches (see ``vllm_inputs``), so vLLM
 and the learner see the same pixels and the same number of image tokens.
 
 Colocated with the learner (``rollout.sleep_when_idle``), the engine sleeps
-after each ``generate`` (level 2: weights and KV cache dropped), wakes its
-weights alone to receive a sync, and wakes fully for the next ``generate``.
+when the controller's learner phase begins (``sleep``, level 2: weights and KV
+cache dropped), wakes its weights alone to receive a sync, and wakes fully for
+the next ``generate``. It never sleeps between the ``generate`` calls of one
+phase (the evaluation's chunks, an evaluation and the next step's rollout): no
+sync comes between them to bring the weights back.
 Weights arrive through vLLM's own weight transfer (``ipc`` when colocated,
 ``nccl`` otherwise; the sender side is ``r2dist.sync``).
 """
@@ -147,10 +150,7 @@ class VLLMRolloutEngine:
         ]
         outputs = self.llm.generate(requests, sampling, use_tqdm=False)
         _check_prompt_lengths(outputs, prompts)
-        result = [to_generations(o.outputs, self.processor, self.weight_version) for o in outputs]
-        if self.sleep_when_idle:
-            self.sleep()
-        return result
+        return [to_generations(o.outputs, self.processor, self.weight_version) for o in outputs]
 
     def score(
         self, prompts: Sequence[EncodedPrompt], responses: Sequence[Sequence[int]]

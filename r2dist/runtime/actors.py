@@ -69,6 +69,9 @@ class RolloutActor:
             )
         return self.worker.sample(split, ids, n, params)
 
+    def sleep(self) -> None:
+        self.worker.sleep()
+
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
         """A sync through the object store (weights from the driver, e.g. a checkpoint)."""
         self.partial = True

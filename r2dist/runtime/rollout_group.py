@@ -137,6 +137,14 @@ class RolloutGroup:
         pending.start(list(pending.chunks))
         return pending
 
+    def sleep(self) -> None:
+        """Every engine sleeps for the learner phase (``RolloutEngine.sleep``). One that
+        died is left alone: it is revived, with weights, by the next sync."""
+        _, failed = gather_each([a.sleep.remote() for a in self.actors])
+        errors = [exc for exc in failed.values() if not isinstance(exc, RayActorError)]
+        if errors:
+            raise errors[0]
+
     def _recover(self, failures: dict[int, Exception]) -> None:
         """Wait for restarted workers and bring them to the current weights."""
         for i, exc in failures.items():

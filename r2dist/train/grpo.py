@@ -37,6 +37,8 @@ def grpo_step(
         queue.fill(step)
         with timer("rollout_wait"):
             sampled = queue.take(step)
+        # The learner phase begins: a colocated engine frees its GPU until the sync below.
+        rollout.sleep()
         responses, row_ids = sampled.responses, sampled.row_ids
         with timer("reward"):
             scores = reward.score("train", row_ids, [r.text for r in responses])

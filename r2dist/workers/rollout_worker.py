@@ -27,7 +27,9 @@ def build_engine(
     from r2dist.rollout.hf_engine import HFRolloutEngine
 
     model = load_model(model_path, cfg.model).to(worker_device())
-    return HFRolloutEngine(model, store.processor, device_key=device_key)
+    return HFRolloutEngine(
+        model, store.processor, device_key=device_key, sleep_when_idle=cfg.rollout.sleep_when_idle
+    )
 
 
 @dataclass
@@ -85,6 +87,10 @@ class RolloutWorker:
     def submit(self, split: str, ids: Sequence[str], n: int, params: SamplingParams) -> Ready:
         """In-process: generated now, in the controller's order."""
         return Ready(self.sample(split, ids, n, params))
+
+    def sleep(self) -> None:
+        """The learner phase begins: the engine sleeps (``RolloutEngine.sleep``)."""
+        self.engine.sleep()
 
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
         """In-process sync (runtime=local)."""
