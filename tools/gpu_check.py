@@ -128,6 +128,7 @@ SIZES = {
 # 1 SFT step and 2 GRPO steps, a small evaluation around each stage.
 PIPELINE = [
     "runtime=local",
+    "model.attn_implementation=sdpa",  # what the GPU recipes run (sdpa_gqa is the CPU recipes')
     "learner.backend=deepspeed",
     "rollout.engine=hf",
     "sft.steps=1",
@@ -387,6 +388,44 @@ def abs_diff(a: list, b: list, torch) -> dict:
     return {"mean": float(d.mean()), "max": float(d.max()), "tokens": int(d.numel())}
 
 
+def rope_index(model, ids: list[int], types: list[int], grid, torch):
+    """[3, 1, L]: transformers' own M-RoPE positions of one unpadded row (its
+    ``get_rope_index``, given ``mm_token_type_ids`` where this version takes them)."""
+    import inspect
+
+    device = model.device
+    kwargs = {"image_grid_thw": grid.to(device)}
+    if "mm_token_type_ids" in inspect.signature(model.model.get_rope_index).parameters:
+        kwargs["mm_token_type_ids"] = torch.tensor([types], device=device)
+    return model.model.get_rope_index(torch.tensor([ids], device=device), **kwargs)[0]
+
+
+def positions_mismatched(model, prompts: list, torch) -> int:
+    """How many prompts r2dist places otherwise than transformers' get_rope_index."""
+    return sum(
+        not torch.equal(p.positions, rope_index(model, p.input_ids, p.mm_token_type_ids, p.image_grid_thw, torch)[:, 0].cpu())
+        for p in prompts
+    )
+
+
+def hf_mrope_logprobs(model, prompts: list, responses: list[list[int]], temperature: float, torch) -> list:
+    """log p of each response token from HF's own forward of its row alone, at the positions
+    of transformers' get_rope_index: the reference for the learner's (and vLLM's) positions."""
+    out = []
+    with torch.no_grad():
+        for p, r in zip(prompts, responses, strict=True):
+            ids, types = p.input_ids + r, p.mm_token_type_ids + [0] * len(r)
+            logits = model(
+                input_ids=torch.tensor([ids], device=model.device),
+                pixel_values=p.pixel_values.to(model.device),
+                image_grid_thw=p.image_grid_thw.to(model.device),
+                position_ids=rope_index(model, ids, types, p.image_grid_thw, torch),
+            ).logits[0, len(p.input_ids) - 1 : len(ids) - 1].float() / temperature
+            target = torch.tensor(r, device=logits.device)[:, None]
+            out.append((logits.gather(-1, target).squeeze(-1) - torch.logsumexp(logits, -1)).cpu())
+    return out
+
+
 def count_params(model) -> dict:
     total = sum(p.numel() for p in model.parameters())
     vision = sum(p.numel() for n, p in model.named_parameters() if ".visual." in f".{n}")
@@ -470,6 +509,8 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
     n_resp = [sum(len(r) for r in responses)]
     with phases("logprobs", n_resp):
         learner_before = learner.logprobs(batch)
+    prompts = learner.store.encode("train", ids)
+    hf_mrope = hf_mrope_logprobs(rollout.engine.model, [p for p in prompts for _ in range(G)], responses, temp, torch)
     with phases("ref_logprobs", n_resp):
         ref = learner.logprobs(batch, reference=True)
     # Fixed +-1 advantages: the random model's rewards are mostly equal within a group (no
@@ -509,10 +550,12 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
             sum(len(p.input_ids) for p in learner.store.encode("train", ids)) / len(ids), 1
         ),
         "devices": devices,
+        "positions_mismatched": positions_mismatched(rollout.engine.model, prompts, torch),
         "grpo_update": dataclasses.asdict(grpo_stats),
         "sft_step": dataclasses.asdict(sft_stats),
         "logprob_abs_diff": {
             "engine_vs_learner": abs_diff(engine_before, learner_before, torch),
+            "learner_vs_hf_mrope": abs_diff(learner_before, hf_mrope, torch),
             "update_moved": abs_diff(learner_after, learner_before, torch),
             "engine_vs_learner_after_sync": abs_diff(engine_synced, learner_synced, torch),
         },
@@ -599,6 +642,8 @@ def verdict(result: dict, args, phases: Phases, total_s: float) -> dict:
             math.isfinite(float(stats[k])) for k in ("loss", "grad_norm") if k in stats
         )
         and not any(result["measure"][k]["skipped"] for k in ("grpo_update", "sft_step")),
+        "positions_are_mrope": result["measure"]["positions_mismatched"] == 0,
+        "learner_agrees_with_hf_mrope": diff["learner_vs_hf_mrope"]["mean"] <= tol,
         "engine_logprobs_agree": diff["engine_vs_learner"]["mean"] <= tol,
         "update_moves_logprobs": diff["update_moved"]["mean"] > tol,
         "synced_engine_agrees": diff["engine_vs_learner_after_sync"]["mean"] <= tol,
