@@ -39,8 +39,11 @@ class HFRolloutEngine:
         processor: VisionTextProcessor,
         max_batch: int = 64,
         device_key: int = 0,
+        sleep_when_idle: bool = False,
     ):
         self.model = model.eval()
+        self.sleep_when_idle = sleep_when_idle
+        self.asleep = False
         self.processor = processor
         self.max_batch = max_batch
         self.device_key = device_key  # placement bundle: picks this engine's shm handle
@@ -55,6 +58,11 @@ class HFRolloutEngine:
     def generate(
         self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
+        if self.asleep:
+            raise RuntimeError(
+                "generate on a sleeping engine: sleep level 2 discarded its weights; "
+                "sync new ones first (as vLLM after LLM.sleep(level=2))"
+            )
         # Seeded per call so that a resumed run samples what the uninterrupted one did.
         generator_state = torch.random.get_rng_state()
         torch.manual_seed(params.seed)
@@ -76,6 +84,7 @@ class HFRolloutEngine:
         out = self.model.generate(
             input_ids=inputs.input_ids.repeat_interleave(n, dim=0),
             attention_mask=inputs.attention_mask.repeat_interleave(n, dim=0),
+            position_ids=inputs.position_ids.repeat_interleave(n, dim=1),
             past_key_values=self._shared_prefill(inputs, n, params.max_new_tokens),
             max_new_tokens=params.max_new_tokens,
             eos_token_id=self.stop_ids,
@@ -103,26 +112,22 @@ class HFRolloutEngine:
 
         ``generate`` then runs the uncached last token as its first step, so it samples
         from the logits a prefill of n copies would give, drawing from the generator in
-        the same order. Positions are the ones ``generate`` gives a prompt without
-        ``mm_token_type_ids``: counted along the left-padded mask, alike in the three
-        rotary sections; the model's cached rotary offsets are cleared so that
-        ``generate`` derives them for the n x prompts rows.
+        the same order. Positions are the prompts' M-RoPE ones (``inputs.position_ids``):
+        ``generate`` is given them too, so its first step runs the last prompt token at
+        its own position and every decode step the previous position + 1, the
+        positions vLLM gives them (``generate``'s own rope deltas are never used).
         """
-        mask = inputs.attention_mask[:, :-1]
-        text = (mask.cumsum(-1) - 1).masked_fill(mask == 0, 1)
-        positions = torch.cat([text[None], text[None].expand(3, -1, -1)])
         out = self.model(
             input_ids=inputs.input_ids[:, :-1],
-            attention_mask=mask,
+            attention_mask=inputs.attention_mask[:, :-1],
             pixel_values=inputs.pixel_values,
             image_grid_thw=inputs.image_grid_thw,
-            position_ids=positions,
+            position_ids=inputs.position_ids[..., :-1],
             use_cache=True,
             logits_to_keep=1,
         )
         shared = out.past_key_values
         shared.batch_repeat_interleave(n)
-        self.model.model.rope_deltas = None
         cache = StaticCache(self.model.config, max_cache_len=inputs.input_ids.shape[1] + max_new_tokens)
         for layer_idx, layer in enumerate(shared.layers):
             cache.update(layer.keys, layer.values, layer_idx)
@@ -135,6 +140,20 @@ class HFRolloutEngine:
             ids, logprobs = ids[: end + 1], logprobs[: end + 1]
         text = self.processor.decode(ids)
         return Generation(ids, text, end is not None, logprobs, self.weight_version)
+
+    # ----------------------------------------------------------------- sleep mode
+
+    def sleep(self) -> None:
+        """With ``rollout.sleep_when_idle``, vLLM's level 2 made honest on the CPU: every
+        weight is overwritten with NaN and ``generate`` refuses until a sync has
+        loaded all of them again, so a path that generates after a sleep without a
+        sync fails here as it would sample garbage under vLLM."""
+        if not self.sleep_when_idle or self.asleep:
+            return
+        with torch.no_grad():
+            for param in self.model.parameters():
+                param.fill_(float("nan"))
+        self.asleep = True
 
     # ----------------------------------------------------------------- weight sync
 
@@ -167,6 +186,7 @@ class HFRolloutEngine:
         if missing:
             raise RuntimeError(f"weight sync {version} left parameters unloaded: {missing[:5]}")
         self.weight_version = version
+        self.asleep = False  # every weight was loaded anew
 
     def _load(self, named: Iterable[tuple[str, torch.Tensor]]) -> None:
         named = dict(named)
