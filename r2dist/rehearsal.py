@@ -25,8 +25,10 @@ REHEARSAL_LAYER: dict[str, Any] = {
         "tiny": {
             "hidden_size": 64,
             "num_layers": 2,
-            "num_heads": 4,
-            "num_kv_heads": 2,
+            # Head size 32: the smallest vLLM's CPU attention has kernels for (16 is
+            # refused), so `rollout.engine=vllm` rehearses on vLLM's CPU build too.
+            "num_heads": 2,
+            "num_kv_heads": 1,
             "intermediate_size": 128,
             "vision_hidden_size": 32,
             "vision_depth": 1,

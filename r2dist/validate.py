@@ -272,6 +272,14 @@ def _async_problems(cfg: Config) -> Iterator[Problem]:
             "turns, so nothing can overlap; run the split layout (recipe=grpo_7b_async, or "
             f"grpo_7b_split with algorithm.max_staleness={k}); got {k}",
         )
+    if k > 0 and cfg.rollout.engine == "vllm" and cfg.rollout.temperature != 1.0:
+        yield Problem(
+            "rollout.temperature",
+            "1.0 with rollout.engine=vllm and algorithm.max_staleness > 0: the decoupled "
+            "objective divides by the behaviour log-probs, and vLLM returns the learner's "
+            "quantity (log softmax of the logits over the whole vocabulary) only untempered "
+            f"(logprobs_mode=raw_logprobs); got {cfg.rollout.temperature}",
+        )
 
 
 def _reward_varies(cfg: Config) -> bool:

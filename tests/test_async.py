@@ -100,9 +100,11 @@ def test_k1_trains_each_batch_one_version_behind_and_weights_it(world, local_k1)
     staleness = [m["async/staleness_max"] for m in local_k1["metrics"]]
     assert staleness == [0.0, 1.0, 1.0]
     weights = [m["actor/behaviour_weight"] for m in local_k1["metrics"]]
-    # Near 1 but below: the sampler renormalises without the suppressed vision tokens,
-    # whose mass stays in the learner's pi_prox (docs/method.md §3, "Stale batches").
-    assert all(0.9 < w < 1.1 for w in weights) and weights[0] < 1.0
+    # Step 0's batch was sampled by the weights that train on it, and the behaviour
+    # log-probs are the learner's quantity (whole vocabulary, no suppressed tokens:
+    # docs/method.md §3, "Stale batches"), so its weight is 1 up to float rounding.
+    assert all(0.9 < w < 1.1 for w in weights)
+    assert weights[0] == pytest.approx(1.0, abs=1e-5)
     assert all(m["async/dropped_batches"] == 0 for m in local_k1["metrics"])
     # k = 1 trained on other batches than k = 0, so its weights differ.
     cfg0 = config(world, 0)

@@ -155,10 +155,11 @@ def test_engine_generates_what_hf_generate_with_mm_token_type_ids_generates(worl
             image_grid_thw=p.image_grid_thw, mm_token_type_ids=torch.tensor([p.mm_token_type_ids]),
             max_new_tokens=params.max_new_tokens, do_sample=False, eos_token_id=engine.stop_ids,
             pad_token_id=proc.pad_token_id, suppress_tokens=proc.banned_token_ids, repetition_penalty=1.0,
-            output_scores=True, return_dict_in_generate=True,
+            output_logits=True, return_dict_in_generate=True,
         )  # fmt: skip
         tokens = out.sequences[0, len(p.input_ids) :]
-        logps = torch.stack([s[0].float().log_softmax(-1) for s in out.scores]).gather(-1, tokens[:, None]).squeeze(-1)
+        # The behaviour log-probs are the learner's: the raw logits over the whole vocabulary.
+        logps = torch.stack([z[0].float().log_softmax(-1) for z in out.logits]).gather(-1, tokens[:, None]).squeeze(-1)
         for g in group:  # both greedy samples, from one shared prefill
             n = len(g.token_ids)
             assert g.token_ids == tokens[:n].tolist()

@@ -201,3 +201,70 @@ def test_gpu_check_passes(tmp_path: Path) -> None:
         [sys.executable, script, "--out", str(tmp_path)], capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr[-4000:]
+
+
+# --- the GPU path's defects that show without vLLM (issue 20) ---------------------------
+
+
+@pytest.mark.parametrize(
+    ("overrides", "backend"),
+    [
+        (["rollout.engine=vllm"], "broadcast"),  # vLLM's CPU build, split
+        (["rollout.engine=vllm", "ray.colocate=true"], "shm"),
+        (["rollout.engine=vllm", "ray.num_gpus_per_rollout=1"], "nccl"),
+        (["rollout.engine=vllm", "ray.num_gpus_per_rollout=0.5", "ray.colocate=true"], "ipc"),
+        (["rollout.engine=hf", "ray.num_gpus_per_rollout=1"], "broadcast"),
+    ],
+)
+def test_the_transfer_backend_follows_the_engine_and_its_device(overrides, backend) -> None:
+    from r2dist.sync.backends import transfer_backend
+
+    assert transfer_backend(load_config("smoke", ["runtime=ray", *overrides])) == backend
+
+
+def test_a_rehearsal_of_a_vllm_recipe_keeps_vllm_on_cpu_transfers() -> None:
+    from r2dist.rollout.vllm_engine import weight_transfer_backend
+    from r2dist.sync.backends import transfer_backend
+
+    for name, backend in (("grpo_7b", "shm"), ("grpo_7b_split", "broadcast")):
+        real = load_config(name, [])
+        assert weight_transfer_backend(real) == transfer_backend(real)  # vLLM's own: ipc, nccl
+        rehearsed = load_config(name, ["rehearsal=true", "rollout.engine=vllm"])
+        assert weight_transfer_backend(rehearsed) == f"r2dist_{backend}"
+    assert weight_transfer_backend(load_config("smoke", ["rollout.engine=vllm"])) == "r2dist_shm"
+
+
+def test_the_packed_buffer_holds_a_7b_embedding_whatever_the_bucket_size() -> None:
+    """vLLM's packed producer raises for a tensor larger than its buffer; 64 MiB buckets
+    and Qwen2.5-VL-7B's 1,039.5 MiB embedding and lm_head."""
+    from r2dist.sync.buckets import largest_bucket_bytes, plan_buckets
+
+    meta = [
+        ("model.language_model.embed_tokens.weight", (152064, 3584), torch.bfloat16),
+        ("model.language_model.layers.0.mlp.down_proj.weight", (3584, 18944), torch.bfloat16),
+        ("lm_head.weight", (152064, 3584), torch.bfloat16),
+    ]
+    plan = plan_buckets(meta, 64 * 2**20)
+    assert largest_bucket_bytes(plan) == 152064 * 3584 * 2  # 1,039.5 MiB
+    assert all(spec.nbytes <= largest_bucket_bytes(plan) for spec in plan)
+
+
+def test_an_asynchronous_vllm_run_needs_temperature_one() -> None:
+    from r2dist.validate import RecipeError
+
+    load_config("grpo_7b_async", [])  # T = 1: fine
+    with pytest.raises(RecipeError, match=r"rollout\.temperature.*raw_logprobs"):
+        load_config("grpo_7b_async", ["rollout.temperature=0.7"])
+    load_config("grpo_7b_async", ["rollout.temperature=0.7", "rollout.engine=hf"])
+
+
+def test_llm_kwargs_pick_the_learners_logprobs_and_an_executor_inside_the_actor(tmp_path) -> None:
+    from transformers import Qwen2_5_VLConfig
+
+    from r2dist.rollout.vllm_engine import llm_kwargs
+
+    Qwen2_5_VLConfig().save_pretrained(tmp_path)
+    kwargs = llm_kwargs(load_config("grpo_7b_split", ["rollout.tensor_parallel_size=2"]), tmp_path)
+    assert kwargs["logprobs_mode"] == "raw_logprobs"
+    assert kwargs["distributed_executor_backend"] == "mp"
+    assert kwargs["weight_transfer_config"] == {"backend": "nccl"}

@@ -12,6 +12,10 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -132,3 +136,100 @@ def test_a_sync_through_the_registered_engine_moves_vllm_to_the_learners_weights
     ours = learner_logprobs(model, prompts, responses, worker.store.processor.pad_token_id)
     assert mean_abs_diff(ours, after) <= ALIGNED
     assert mean_abs_diff(ours, before) > 100 * ALIGNED  # the sync changed what vLLM computes
+
+
+def test_behaviour_logprobs_are_the_learners_under_the_recipes_sampling(world, worker) -> None:
+    """grpo_7b samples at T=1 with top_p 0.95 and banned vision tokens: the log-probs a
+    generation carries are still the learner's (whole vocabulary, no truncation), so the
+    asynchronous importance weights are unbiased."""
+    cfg, _, model_dir = world
+    model = load_model(model_dir, cfg.model).eval()
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.02 * torch.randn_like(p))
+    worker.load_weights(model.state_dict(), worker.weight_version + 1)
+    params = SamplingParams(temperature=1.0, top_p=0.95, max_new_tokens=12, seed=5)
+    groups = worker.generate("train", IDS, 2, params)
+    prompts = [p for p in worker.store.encode("train", IDS) for _ in range(2)]
+    responses = [g.token_ids for group in groups for g in group]
+    ours = learner_logprobs(model, prompts, responses, worker.store.processor.pad_token_id)
+    assert mean_abs_diff(ours, [g.logprobs for group in groups for g in group]) <= ALIGNED
+
+
+def test_ipc_handles_cross_vllms_process_boundary_with_the_engines_environment(monkeypatch) -> None:
+    """vLLM msgpack-encodes ``update_weights`` arguments for its engine-core process; CUDA
+    IPC handles hold a tensor type, a storage type and a dtype (torch's
+    ``reduce_tensor``). The encoder refuses them, unless the environment r2dist gives
+    an ``ipc`` engine is set."""
+    from vllm.v1.serial_utils import MsgpackEncoder
+
+    from r2dist.rollout.vllm_engine import engine_environment
+
+    handle = (torch.Tensor, (4,), (1,), 0, torch.UntypedStorage, torch.bfloat16, "cuda:0", b"\0" * 64)
+    payload = {"update_info": {"names": ["w"], "ipc_handles": [{"GPU-0": handle}]}}
+    monkeypatch.delenv("VLLM_ALLOW_INSECURE_SERIALIZATION", raising=False)
+    with pytest.raises(TypeError):
+        MsgpackEncoder().encode(payload)
+    for key, value in engine_environment("ipc").items():
+        monkeypatch.setenv(key, value)
+    assert MsgpackEncoder().encode(payload)
+    assert engine_environment("r2dist_shm") == {}  # r2dist's own engines send plain data
+
+
+# --- the Ray layouts with real vLLM engines -------------------------------------------------
+
+REHEARSALS = {
+    # grpo_7b's colocated layout at 2 ranks: each engine beside a learner rank, weights as
+    # shared-memory handles (the CPU wire of CUDA IPC) into vLLM's r2dist_shm engine.
+    "colocated": ("grpo_7b", ["learner.num_ranks=2", "rollout.num_workers=2", "reward.num_workers=2"], "SharedMemoryEngine"),
+    # grpo_7b_split at 1 rank and 2 engines: a gloo broadcast group of 3 (the CPU wire of
+    # NCCL) into vLLM's r2dist_broadcast engine, each engine at its own rank offset.
+    "split": ("grpo_7b_split", ["learner.num_ranks=1", "rollout.num_workers=2", "reward.num_workers=1"], "BroadcastEngine"),
+}
+
+
+@pytest.mark.parametrize("layout", sorted(REHEARSALS))
+def test_a_rehearsal_with_real_vllm_engines_steps_and_syncs(layout, tmp_path) -> None:
+    """``rehearsal=true rollout.engine=vllm``: the GPU recipe's controller, placement and
+    sync code with vLLM engines, 2 GRPO steps and the evaluation after them."""
+    recipe, world, engine_class = REHEARSALS[layout]
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "r2dist.launch", f"recipe={recipe}", "rehearsal=true",
+           "rollout.engine=vllm", "eval.base=false", *world, f"output_dir={out}"]  # fmt: skip
+    env = {**os.environ, "VLLM_CPU_KVCACHE_SPACE": "1", "WANDB_MODE": "offline"}
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1200)
+    assert run.returncode == 0, run.stderr[-4000:]
+    logged = run.stdout + run.stderr
+    # Every engine was built with r2dist's registered transfer, in vLLM's engine process.
+    assert logged.count(f"Creating weight transfer engine: {engine_class}") >= 2
+    steps = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    grpo = [m for m in steps if "actor/pg_loss" in m]
+    assert len(grpo) == 2 and all(m["actor/grad_norm"] > 0 for m in grpo)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stages"]["grpo"]["num_samples"] == 8
+
+
+def test_a_replaced_rollout_group_waits_for_its_engines_processes(world) -> None:
+    """``RolloutGroup.shutdown`` stops each vLLM engine core before the kill, so an engine
+    built next on the same GPU does not profile memory an old one still holds."""
+    import psutil
+    import ray
+    from ray_fixtures import start_local_ray
+
+    from r2dist.runtime.rollout_group import RolloutGroup
+
+    cfg, splits, model_dir = world
+    cfg = dataclasses.replace(cfg, runtime="ray")
+    start_local_ray(num_cpus=2)
+    try:
+        pg = ray.util.placement_group([{"CPU": 1}])
+        ray.get(pg.ready())
+        group = RolloutGroup(cfg, model_dir, splits, pg, [0])
+        pid = ray.get(group.actors[0].pid.remote())
+        children = psutil.Process(pid).children(recursive=True)
+        assert children  # vLLM's engine core (and its worker)
+        group.shutdown()
+        assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    finally:
+        ray.shutdown()

@@ -453,13 +453,42 @@ def check_names(report: Report, uses: Uses) -> None:
 
         def has(c: str = cls, m: str = method, s: list[str] = sites) -> str:
             owner = instance_class(c)
-            if not hasattr(owner, m):
+            if not hasattr(owner, m) and not _set_in_init(owner, m):
                 raise CheckError(
                     f"{owner.__qualname__} has no attribute {m!r} (used at {_where(s)})"
                 )
             return _where(s)
 
         report.check(method_label(Ref(cls, instance=True, method=method)), has)
+
+
+def _set_in_init(owner: type, name: str) -> bool:
+    """An instance attribute: ``self.NAME = ...`` in the class's ``__init__``."""
+    try:
+        return f"self.{name} =" in inspect.getsource(owner.__init__)
+    except (OSError, TypeError):
+        return False
+
+
+# Attribute chains below ``self.llm.llm_engine`` (the name check sees the first link only).
+ENGINE_CHAINS = [
+    ("vllm.v1.engine.llm_engine.LLMEngine", "reset_encoder_cache"),
+    ("vllm.v1.engine.llm_engine.LLMEngine", "engine_core"),
+    ("vllm.v1.engine.core_client.EngineCoreClient", "shutdown"),
+]
+
+
+def check_engine_chains(report: Report) -> None:
+    """``llm.llm_engine.reset_encoder_cache()`` and ``llm.llm_engine.engine_core.shutdown()``."""
+    for path, name in ENGINE_CHAINS:
+
+        def has(path: str = path, name: str = name) -> str:
+            owner = resolve_path(path)
+            if not hasattr(owner, name) and not _set_in_init(owner, name):
+                raise CheckError(f"{path} has no attribute {name!r}")
+            return "vllm_engine.py"
+
+        report.check(f"{path}.{name}", has)
 
 
 def _import(module: str, sites: list[str]) -> str:
@@ -638,12 +667,29 @@ def check_llm_kwargs(report: Report, vllm: Any, engine_mod: Any, extra: list[str
             report.ok(what, f"{owner}; {where}")
 
     for backend, names in sorted(backends.items()):
+        if backend.startswith("r2dist_"):
+            report.check(
+                f"r2dist's engine {backend!r} registers with WeightTransferEngineFactory",
+                lambda b=backend: _registers(b, WeightTransferEngineFactory),
+            )
+            continue  # r2dist's own senders drive it (r2dist.sync.senders)
         for factory in (WeightTransferEngineFactory, WeightTransferTrainerFactory):
             what = f"weight transfer backend {backend!r} in {factory.__name__}._registry"
             if backend in factory._registry:
                 report.ok(what, ", ".join(names))
             else:
                 report.fail(what, f"registered: {sorted(factory._registry)}")
+
+
+def _registers(backend: str, factory: Any) -> str:
+    """The plugin's ``register()`` (vLLM calls it in every process) adds ``backend``, and
+    its class loads against this vLLM."""
+    from r2dist.sync.vllm_plugin import register
+
+    register()
+    if backend not in factory._registry:
+        raise CheckError(f"registered: {sorted(factory._registry)}")
+    return factory._registry[backend]().__qualname__
 
 
 class ProcessorStub:
@@ -741,7 +787,8 @@ def check_senders(report: Report) -> dict[str, Any]:
                     bucket_mb=1,
                     timeout_s=60.0,
                 )
-                info = vllm_senders.trainer_init_info(spec)
+                source = source_mod.ModelWeights(torch.nn.Linear(8, 8), 1)
+                info = vllm_senders.trainer_init_info(spec, source)
                 if type(info) is not cls:
                     raise CheckError(f"built {type(info).__name__}, expected {cls.__name__}")
                 if info.backend != backend:
@@ -857,6 +904,7 @@ def main(argv: list[str] | None = None) -> int:
         sections: list[tuple[str, Callable[[], Any]]] = [
             ("names", lambda: check_names(report, uses)),
             ("calls", lambda: check_calls(report, uses)),
+            ("engine chains", lambda: check_engine_chains(report)),
         ]
         for title, fn in sections:
             _section(report, title, fn)

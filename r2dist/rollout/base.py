@@ -62,6 +62,11 @@ class RolloutEngine(Protocol):
         ``generate`` calls of one phase (evaluation chunks)."""
         ...
 
+    def shutdown(self) -> None:
+        """Release the device and wait until it is free (vLLM: its engine processes have
+        exited), so that an engine built next on the same GPU measures free memory."""
+        ...
+
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> None:
         """In-process sync: the learner's weights (HF state-dict names) in this process."""
         ...

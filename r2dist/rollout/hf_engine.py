@@ -30,7 +30,9 @@ class HFRolloutEngine:
     Not modelled by the learner, as in TRL and verl: ``top_p < 1`` truncation (the
     learner normalises over the whole vocabulary, so with top_p < 1 the ratio and
     the KL are those of the untruncated distribution) and the suppressed vision
-    tokens (mass the model puts on them stays in the learner's normaliser).
+    tokens (mass the model puts on them stays in the learner's normaliser). The
+    behaviour log-probs each generation carries are therefore the learner's quantity
+    too: log softmax(logits / T) over the whole vocabulary, from the raw logits.
     """
 
     def __init__(
@@ -91,12 +93,13 @@ class HFRolloutEngine:
             pad_token_id=proc.pad_token_id,
             suppress_tokens=proc.banned_token_ids,
             repetition_penalty=1.0,
-            output_scores=True,
+            output_logits=True,
             return_dict_in_generate=True,
             **_sampling(params),
         )
         new_tokens = out.sequences[:, inputs.input_ids.shape[1] :]
-        logprobs = _sampled_logprobs(out.scores, new_tokens)
+        temperature = 1.0 if params.greedy else params.temperature
+        logprobs = _sampled_logprobs(out.logits, new_tokens, temperature)
         return [
             self._to_generation(ids, lps)
             for ids, lps in zip(new_tokens.tolist(), logprobs.tolist(), strict=True)
@@ -142,6 +145,9 @@ class HFRolloutEngine:
         return Generation(ids, text, end is not None, logprobs, self.weight_version)
 
     # ----------------------------------------------------------------- sleep mode
+
+    def shutdown(self) -> None:
+        """Nothing outside this process to stop."""
 
     def sleep(self) -> None:
         """With ``rollout.sleep_when_idle``, vLLM's level 2 made honest on the CPU: every
@@ -198,10 +204,12 @@ class HFRolloutEngine:
         self._loaded |= set(named)
 
 
-def _sampled_logprobs(scores: Sequence[torch.Tensor], tokens: torch.Tensor) -> torch.Tensor:
-    """[rows, steps] log p of each sampled token under the scores it was drawn from
-    (HF's processed scores: temperature, top_p and the suppressed tokens applied)."""
-    steps = torch.stack([s.float().log_softmax(-1) for s in scores], dim=1)
+def _sampled_logprobs(
+    logits: Sequence[torch.Tensor], tokens: torch.Tensor, temperature: float
+) -> torch.Tensor:
+    """[rows, steps] log p of each sampled token as the learner computes it: log
+    softmax(raw logits / T) over the whole vocabulary (no top-p, no suppressed tokens)."""
+    steps = torch.stack([(z.float() / temperature).log_softmax(-1) for z in logits], dim=1)
     return steps.gather(-1, tokens[:, : steps.shape[1], None]).squeeze(-1).cpu()
 
 

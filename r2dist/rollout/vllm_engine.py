@@ -129,6 +129,10 @@ def llm_kwargs(cfg: Config, model_path: str | Path, enforce_eager: bool = False)
         dtype=cfg.model.dtype,
         seed=cfg.seed,
         tensor_parallel_size=r.tensor_parallel_size,
+        # The engine's workers are processes of this rollout actor, on the GPUs its
+        # placement bundle holds (ray.num_gpus_per_rollout x TP): inside r2dist's placement
+        # group vLLM would otherwise pick its Ray executor and ask for bundles of its own.
+        distributed_executor_backend="mp",
         gpu_memory_utilization=r.gpu_memory_utilization,
         enable_sleep_mode=r.sleep_when_idle,
         enable_prefix_caching=True,
@@ -136,9 +140,11 @@ def llm_kwargs(cfg: Config, model_path: str | Path, enforce_eager: bool = False)
         limit_mm_per_prompt={"image": 1, "video": 0},
         weight_transfer_config={"backend": weight_transfer_backend(cfg)},
         enforce_eager=enforce_eager,
-        # Behaviour log-probs of the distribution sampled from (after temperature), as the
-        # HF engine's: what an asynchronous learner's importance weight divides by.
-        logprobs_mode="processed_logprobs",
+        # Behaviour log-probs as the learner computes them: log softmax of the model's
+        # logits over the whole vocabulary, before top-p and the banned-token bias (the
+        # "processed" ones are higher by the mass those remove, ~0.05 nats a token at
+        # top_p 0.95). Untempered: validate refuses an asynchronous vLLM run at T != 1.
+        logprobs_mode="raw_logprobs",
     )
 
 
@@ -202,6 +208,11 @@ class VLLMRolloutEngine:
         ]
 
     # ----------------------------------------------------------------- sleep mode
+
+    def shutdown(self) -> None:
+        """Stop vLLM's engine-core process and wait for it to exit (an engine built next
+        on the same GPU would otherwise profile memory the old one still holds)."""
+        self.llm.llm_engine.engine_core.shutdown()
 
     def sleep(self) -> None:
         """Level 2: weights and KV cache dropped (the colocated learner phase). The

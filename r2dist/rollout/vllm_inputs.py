@@ -132,7 +132,7 @@ def to_generations(
 
     Texts are decoded by r2dist's processor so both engines return the same text
     for the same tokens; "stop" means the end token was emitted. The log-probs are
-    the sampler's processed ones (``llm_kwargs`` sets ``logprobs_mode``).
+    the learner's quantity (``llm_kwargs`` sets ``logprobs_mode``).
     """
     out = []
     for c in sorted(completions, key=lambda c: c.index):

@@ -72,6 +72,13 @@ class RolloutActor:
     def sleep(self) -> None:
         self.worker.sleep()
 
+    def shutdown(self) -> None:
+        self.worker.shutdown()
+
+    def pid(self) -> int:
+        """This actor's process (its engine's processes are its children)."""
+        return os.getpid()
+
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
         """A sync through the object store (weights from the driver, e.g. a checkpoint)."""
         self.partial = True

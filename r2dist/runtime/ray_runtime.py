@@ -83,6 +83,11 @@ class RayRuntime:
     def rollout(self, model_path: str | Path) -> RolloutGroup:
         if self._rollout is not None:
             self._rollout.shutdown()
+        if self.cfg.rollout.engine == "vllm" and Path(model_path).is_dir():
+            from r2dist.rollout.vllm_engine import ensure_full_processor
+
+            # Once, here: R engines starting at once would each write the same files.
+            ensure_full_processor(model_path)
         self._rollout = RolloutGroup(
             self.cfg, _abs(model_path), self.splits, self.placement, self.layout.rollout_bundles
         )

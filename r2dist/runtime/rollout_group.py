@@ -36,6 +36,7 @@ from r2dist.workers.rollout_worker import Rollouts
 
 SEED_STRIDE = 1_000_003  # worker i samples with seed + i * SEED_STRIDE; worker 0 as local mode
 DRAIN_S = 10.0  # after a failed transfer, how long a member may take to answer a ping
+SHUTDOWN_S = 60.0  # how long the engines get to stop their processes before the kill
 
 
 class RolloutGroupError(RuntimeError):
@@ -242,6 +243,10 @@ class RolloutGroup:
         return ray.get(self.actors[worker].engine_weights.remote())
 
     def shutdown(self) -> None:
+        """Stop every engine and wait for its processes (a killed actor's vLLM engine core
+        can outlive it for a while, holding its GPU memory), then kill the actors."""
+        refs = [a.shutdown.remote() for a in self.actors]
+        ray.wait(refs, num_returns=len(refs), timeout=SHUTDOWN_S)  # dead or stuck: kill anyway
         for a in self.actors:
             ray.kill(a, no_restart=True)
         self.actors = []

@@ -113,6 +113,13 @@ def plan_buckets(
     return plans
 
 
+def largest_bucket_bytes(plan: Sequence[BucketSpec]) -> int:
+    """The buffer every bucket of ``plan`` fits in: a tensor larger than the bucket size
+    has a bucket of its own, so this is at least the largest tensor (vLLM's packed
+    producer raises for a tensor larger than its buffer)."""
+    return max((spec.nbytes for spec in plan), default=1)
+
+
 def plan_for(named: Iterable[tuple[str, torch.Tensor]], bucket_bytes: int) -> list[BucketSpec]:
     return plan_buckets(((n, t.shape, t.dtype) for n, t in named), bucket_bytes)
 

@@ -18,7 +18,7 @@ from typing import Protocol
 import torch
 
 from r2dist.sync.broadcast import Staging, SyncGroup, free_endpoint, push_weights
-from r2dist.sync.buckets import pack
+from r2dist.sync.buckets import largest_bucket_bytes, pack
 from r2dist.sync.client import RolloutClient
 from r2dist.sync.shared_memory import SharedBuffer, buffer_path
 from r2dist.sync.source import ModelWeights
@@ -144,9 +144,8 @@ class SharedMemorySender:
 
     def __init__(self, spec: SenderSpec, client: RolloutClient, source: ModelWeights):
         self.spec, self.client, self.source = spec, client, source
-        largest = max((s.nbytes for s in source.plan), default=1)
         self.paths = [buffer_path(spec.token, key) for key in spec.device_keys]
-        self.buffer = SharedBuffer(self.paths[spec.rank], largest)
+        self.buffer = SharedBuffer(self.paths[spec.rank], largest_bucket_bytes(source.plan))
 
     @classmethod
     def trainer_init(cls, spec: SenderSpec, client: RolloutClient, source: ModelWeights):

@@ -14,6 +14,8 @@ Importing this module imports no vLLM: the engine classes live in
 
 from __future__ import annotations
 
+import contextlib
+
 # r2dist CPU backend (sync.backends.CPU_BACKENDS) -> the vLLM engine that receives it
 VLLM_CPU_BACKENDS = {"broadcast": "r2dist_broadcast", "shm": "r2dist_shm"}
 _CLASSES = {"r2dist_broadcast": "BroadcastEngine", "r2dist_shm": "SharedMemoryEngine"}
@@ -24,7 +26,6 @@ def register() -> None:
     from vllm.distributed.weight_transfer.factory import WeightTransferEngineFactory
 
     for name, cls in _CLASSES.items():
-        try:
+        # ValueError: "already registered" (the factory has no other way to ask).
+        with contextlib.suppress(ValueError):
             WeightTransferEngineFactory.register_engine(name, "r2dist.sync.vllm_receivers", cls)
-        except ValueError:  # "already registered": the factory has no other way to ask
-            pass

@@ -13,6 +13,7 @@ the real package by tools/check_vllm_api.py.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from functools import cached_property
 
@@ -26,9 +27,12 @@ from vllm.distributed.weight_transfer.ipc_engine import IPCTrainerInitInfo
 from vllm.distributed.weight_transfer.nccl_engine import NCCLTrainerInitInfo
 
 from r2dist.sync.broadcast import free_endpoint, release_endpoint
+from r2dist.sync.buckets import largest_bucket_bytes
 from r2dist.sync.client import RolloutClient
 from r2dist.sync.senders import SenderSpec
 from r2dist.sync.source import ModelWeights
+
+log = logging.getLogger(__name__)
 
 
 class Zero3Source(WeightSource):
@@ -46,9 +50,16 @@ class Zero3Source(WeightSource):
         return self.weights.iter_full()
 
 
-def trainer_init_info(spec: SenderSpec):
-    """The backend's ``TrainerInitInfo`` (rank 0 opens the NCCL endpoint)."""
-    bucket_bytes = int(spec.bucket_mb * 2**20)
+def trainer_init_info(spec: SenderSpec, source: ModelWeights):
+    """The backend's ``TrainerInitInfo`` (rank 0 opens the NCCL endpoint), with a packed
+    buffer that holds the largest bucket: ``ray.sync_bucket_mb`` alone (64 MiB) is
+    smaller than a 7B model's embedding (1,039.5 MiB), which vLLM's producer refuses."""
+    bucket_bytes = largest_bucket_bytes(source.plan)
+    if spec.rank == 0:
+        log.info(
+            "weight sync: vLLM packed buffer %.1f MiB (the largest bucket; ray.sync_bucket_mb=%s)",
+            bucket_bytes / 2**20, spec.bucket_mb,
+        )
     if spec.backend == "ipc":
         return IPCTrainerInitInfo(rank=spec.rank, packed=True, packed_buffer_size_bytes=bucket_bytes)
     host, port = ("", 0)
@@ -71,7 +82,7 @@ class VLLMSender:
     def __init__(self, spec: SenderSpec, client: RolloutClient, source: ModelWeights):
         self.client = client
         self.engine = WeightTransferTrainerFactory.trainer_init(
-            trainer_init_info(spec), client=client, source=Zero3Source(source)
+            trainer_init_info(spec, source), client=client, source=Zero3Source(source)
         )
 
     def send_weights(self) -> None:

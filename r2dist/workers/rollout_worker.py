@@ -92,6 +92,10 @@ class RolloutWorker:
         """The learner phase begins: the engine sleeps (``RolloutEngine.sleep``)."""
         self.engine.sleep()
 
+    def shutdown(self) -> None:
+        """The engine's processes stopped (``RolloutEngine.shutdown``)."""
+        self.engine.shutdown()
+
     def load_weights(self, weights: Mapping[str, torch.Tensor], version: int) -> int:
         """In-process sync (runtime=local)."""
         self.engine.load_weights(weights, version)
