@@ -25,6 +25,7 @@ from r2dist.config import Config, TinyModelConfig
 from r2dist.models.batching import sequence_batch
 from r2dist.models.loading import load_model
 from r2dist.rollout.base import SamplingParams
+from r2dist.sync.source import ModelWeights
 from r2dist.workers.learner import response_logits
 
 pytestmark = [
@@ -129,7 +130,9 @@ def test_a_sync_through_the_registered_engine_moves_vllm_to_the_learners_weights
         for p in model.parameters():
             p.add_(0.2 * torch.randn_like(p))
     version = worker.weight_version + 1
-    worker.load_weights(model.state_dict(), version)
+    # What every sender sends (r2dist.sync.source): with the tiny model's tied
+    # embeddings, lm_head must travel too or vLLM keeps its old one.
+    worker.load_weights(dict(ModelWeights(model, cfg.ray.sync_bucket_mb).iter_full()), version)
     assert worker.weight_version == version
     assert worker.engine.llm.get_weight_version() == str(version)
     after = worker.engine.score(prompts, responses)

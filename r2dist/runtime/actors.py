@@ -28,6 +28,9 @@ if TYPE_CHECKING:
     from r2dist.workers.rollout_worker import Rollouts
 
 
+ENGINE_EXIT_S = 20.0  # how long a stopped engine's processes get to exit on their own
+
+
 class StaleWeightsError(RuntimeError):
     """A rollout worker asked to generate with weights other than the controller's version."""
 
@@ -73,7 +76,17 @@ class RolloutActor:
         self.worker.sleep()
 
     def shutdown(self) -> None:
+        """Stop the engine, then wait for every process it started (vLLM's engine core
+        and its workers) to exit, killing stragglers: the next group's engines may share
+        this GPU and must not profile memory an old process still holds."""
+        import psutil
+
+        children = psutil.Process().children(recursive=True)
         self.worker.shutdown()
+        _, alive = psutil.wait_procs(children, timeout=ENGINE_EXIT_S)
+        for proc in alive:
+            proc.kill()
+        psutil.wait_procs(alive, timeout=ENGINE_EXIT_S)
 
     def pid(self) -> int:
         """This actor's process (its engine's processes are its children)."""

@@ -29,7 +29,7 @@ from r2dist.sync.buckets import (
     header,
     unpack,
 )
-from r2dist.sync.source import gathered
+from r2dist.sync.source import gathered, named_weights
 
 
 def _node_ip() -> str:
@@ -177,7 +177,7 @@ def push_weights(
     A broadcast error is raised only after the loop, so the other ranks'
     gathers stay in step and nobody hangs.
     """
-    params = dict(model.named_parameters())
+    params = dict(named_weights(model))
     staging = staging or Staging()
     error: Exception | None = None
     sent = 0

@@ -19,12 +19,17 @@ import torch
 from r2dist.sync.buckets import BucketSpec, plan_buckets
 
 
+def named_weights(model: torch.nn.Module) -> list[tuple[str, torch.nn.Parameter]]:
+    """Every parameter under every name it has: tied embeddings travel as both
+    ``embed_tokens`` and ``lm_head``. vLLM's layerwise reload rebuilds each layer from
+    the names it receives and puts a layer that received none back as it was, so a
+    tied ``lm_head`` left out would keep the old weights (Qwen2.5-VL-3B ties them)."""
+    return list(model.named_parameters(remove_duplicate=False))
+
+
 def parameter_meta(model: torch.nn.Module) -> list[tuple[str, tuple[int, ...], torch.dtype]]:
     """(name, full shape, dtype) of every parameter; ZeRO-3 keeps the full shape in ``ds_shape``."""
-    return [
-        (name, tuple(getattr(p, "ds_shape", p.shape)), p.dtype)
-        for name, p in model.named_parameters()
-    ]
+    return [(name, tuple(getattr(p, "ds_shape", p.shape)), p.dtype) for name, p in named_weights(model)]
 
 
 def sync_plan(model: torch.nn.Module, bucket_mb: float) -> list[BucketSpec]:
@@ -33,7 +38,7 @@ def sync_plan(model: torch.nn.Module, bucket_mb: float) -> list[BucketSpec]:
 
 def gathered(tensors: list[torch.Tensor]):
     """Gather ZeRO-3 partitions of ``tensors`` for the block (all learner ranks at once)."""
-    partitioned = [t for t in tensors if hasattr(t, "ds_id")]
+    partitioned = list({id(t): t for t in tensors if hasattr(t, "ds_id")}.values())  # tied: once
     if not partitioned:
         return contextlib.nullcontext()
     import deepspeed
@@ -58,7 +63,7 @@ class ModelWeights:
 
     def iter_buckets(self) -> Iterator[tuple[BucketSpec, list[torch.Tensor]]]:
         """Each bucket's full tensors, valid until the next item (they are gathered)."""
-        params = dict(self.model.named_parameters())
+        params = dict(named_weights(self.model))
         for spec in self.plan:
             tensors = [params[name] for name in spec.names]
             with gathered(tensors):
