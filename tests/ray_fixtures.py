@@ -22,9 +22,10 @@ from r2dist.models.loading import build_tiny
 TESTS = Path(__file__).resolve().parent
 
 
-def start_local_ray(num_cpus: int, num_gpus: int = 0) -> None:
+def start_local_ray(num_cpus: int, num_gpus: int = 0, env: dict[str, str] | None = None) -> None:
     """A private Ray cluster whose workers can import the tests' helper modules
-    (``ray_rewards`` and the like). Logical GPUs let colocated layouts place."""
+    (``ray_rewards`` and the like). Logical GPUs let colocated layouts place;
+    ``env``: more environment variables for every worker (a fault file)."""
     import os
 
     import ray
@@ -35,7 +36,7 @@ def start_local_ray(num_cpus: int, num_gpus: int = 0) -> None:
         num_cpus=num_cpus,
         num_gpus=num_gpus,
         include_dashboard=False,
-        runtime_env={"env_vars": {"PYTHONPATH": path}},
+        runtime_env={"env_vars": {"PYTHONPATH": path, **(env or {})}},
     )
 
 

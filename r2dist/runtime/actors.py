@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from r2dist import faults
 from r2dist.config import Config
 from r2dist.rollout.base import SamplingParams
 from r2dist.sync.broadcast import free_endpoint, tcp_store
@@ -48,6 +49,7 @@ class RolloutActor:
     ):
         from r2dist.workers.rollout_worker import RolloutWorker
 
+        faults.arm()
         self.worker = RolloutWorker(cfg, model_path, splits, device_key)
         self.partial = False  # a sync failed half-way: the engine's weights are mixed
         self._incarnation = uuid.uuid4().hex  # changes when Ray restarts this actor
@@ -62,6 +64,7 @@ class RolloutActor:
     def sample(
         self, split: str, ids: Sequence[str], n: int, params: SamplingParams, version: int
     ) -> Rollouts:
+        faults.reached("rollout.sample")
         if self.partial or self.worker.weight_version != version:
             state = "partial" if self.partial else f"version {self.worker.weight_version}"
             raise StaleWeightsError(
@@ -80,6 +83,7 @@ class RolloutActor:
         self.worker.engine.init_weight_transfer_engine(init_info)
 
     def start_weight_update(self, version: int) -> None:
+        faults.reached("rollout.sync_start")
         self.worker.engine.start_weight_update(version)
         self.partial = True
 
@@ -87,6 +91,7 @@ class RolloutActor:
         self.worker.engine.update_weights(update_info)
 
     def finish_weight_update(self, version: int) -> None:
+        faults.reached("rollout.sync_finish")
         self.worker.engine.finish_weight_update(version)
         self.partial = False
 
@@ -101,12 +106,14 @@ class RewardActor:
     def __init__(self, cfg: Config, splits: Mapping[str, str | Path]):
         from r2dist.workers.reward_worker import RewardWorker
 
+        faults.arm()
         self.worker = RewardWorker(cfg, splits)
 
     def ping(self) -> bool:
         return True
 
     def score(self, split: str, ids: Sequence[str], responses: Sequence[str]):
+        faults.reached("reward.score")
         return self.worker.score(split, ids, responses)
 
 
@@ -125,6 +132,7 @@ class LearnerActor:
     """One rank of the learner group: torch.distributed set up, then a Learner."""
 
     def __init__(self, rank: int, world_size: int):
+        faults.arm()
         self.rank, self.world_size = rank, world_size
         self.learner = None
         self.sender: WeightSender | None = None
@@ -168,6 +176,7 @@ class LearnerActor:
         return self.learner.logprobs(batch, reference)
 
     def grpo_update(self, batch, old_logp, ref_logp, advantages) -> GRPOStats:
+        faults.reached("learner.update")
         return self.learner.grpo_update(batch, _rows(old_logp), _rows(ref_logp), advantages)
 
     def weights(self) -> dict[str, torch.Tensor] | None:
@@ -179,6 +188,7 @@ class LearnerActor:
 
     def save(self, path: Path) -> None:
         self.learner.save(path)
+        faults.reached("learner.save")
 
     def load_state(self, path: Path) -> None:
         self.learner.load_state(path)
@@ -199,10 +209,13 @@ class LearnerActor:
         """Every rank calls this for every sync; rank 0 drives the engines."""
         if self.sender is None:
             raise RuntimeError("send_weights before init_transfer")
+        faults.reached("learner.sync")
         self.sender.client.version = version
         self.learner.before_sync()
-        self.sender.send_weights()
-        self.learner.after_sync()
+        try:
+            self.sender.send_weights()
+        finally:  # a failed transfer (an engine died) leaves this rank ready for the next
+            self.learner.after_sync()
         return version
 
     def shutdown_transfer(self) -> None:

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 import torch
 import torch.distributed as dist
 
+from r2dist import faults
 from r2dist.sync.buckets import (
     HEADER_LEN,
     BucketSpec,
@@ -250,8 +251,10 @@ def pull_weights(
     works = []
     for head, flat in zip(heads, flats, strict=True):
         works += [group.broadcast_async(head), group.broadcast_async(flat)]
-    for work in works:
+    for n, work in enumerate(works):
         work.wait()
+        if n == 0:
+            faults.reached("rollout.sync_chunk")  # the first header is in, its bytes in flight
     check_version(version, current_version)
     for index, (spec, head) in enumerate(zip(plan, heads, strict=True)):
         got = [int(v) for v in head.tolist()]

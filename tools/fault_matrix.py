@@ -1,0 +1,335 @@
+"""The fault matrix: a worker SIGKILLed at each phase of a GRPO run, and what it costs.
+
+    python tools/fault_matrix.py                 # every cell; writes the JSON and the docs table
+    python tools/fault_matrix.py --cells mid_sync_chunk reward_scoring
+
+Each cell runs the GRPO stage of a smoke-sized run (the tiny model, runtime=ray,
+1 learner rank, 1 rollout worker, 1 reward worker, 4 steps, a checkpoint every 2)
+in-process on one private Ray cluster, with a fault armed through
+``r2dist.faults`` (the worker kills its own process at a named point). Rollout
+and reward cells must finish every step with the per-step metrics and the final
+weights of an uninterrupted run with the same seed; learner cells must stop with
+one ``LearnerGroupError`` line and continue under ``resume=auto`` to the same
+metrics and weights. The result goes to ``docs/results/fault_matrix.json`` and
+the table between the markers in ``docs/ray.md`` is rendered from it
+(``tests/test_fault_matrix.py`` runs the same cells and checks the table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "docs" / "results" / "fault_matrix.json"
+DOC = REPO / "docs" / "ray.md"
+BEGIN, END = "<!-- fault-matrix:begin -->", "<!-- fault-matrix:end -->"
+STEPS, CHECKPOINT_EVERY = 4, 2
+# Metrics that are wall-clock measurements: the only ones a fault may change.
+TIMED = ("time", "timing_s/", "perf/", "async/rollout_idle_ratio", "async/learner_idle_ratio")
+
+# outcome -> what it means (docs/ray.md's table says it per cell)
+SAME, RESUMED, DIFFERS, FAILED = "same", "resumed", "differs", "failed"
+OUTCOMES = {
+    SAME: "finished every step; metrics and weights equal the uninterrupted run",
+    RESUMED: "stopped with one line; resume=auto reached the same metrics and weights",
+    DIFFERS: "finished every step; metrics differ from step {first_difference}",
+    FAILED: "did not finish, or resumed to other weights",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One kill: which worker, at which ``r2dist.faults`` point, the how-manieth time."""
+
+    name: str
+    worker: str  # rollout | reward | learner
+    phase: str
+    point: str
+    nth: int
+    expect: str  # an OUTCOMES key
+    staleness: int = 0  # algorithm.max_staleness
+    default: bool = False  # in the default test tier
+    note: str = ""
+
+
+CELLS = [
+    Cell("rollout_generation", "rollout", "generation (step 2, right after step 1 was logged)",
+         "rollout.sample", 2, SAME),
+    Cell("mid_sync_start", "rollout", "weight transfer, before the first chunk",
+         "rollout.sync_start", 1, SAME),
+    Cell("mid_sync_chunk", "rollout", "weight transfer, during the first chunk",
+         "rollout.sync_chunk", 1, SAME, default=True),
+    Cell("mid_sync_finish", "rollout", "weight transfer, after the first chunk",
+         "rollout.sync_finish", 1, SAME),
+    Cell("rollout_async", "rollout", "asynchronous queue (max_staleness=1), generating step 2's batch",
+         "rollout.sample", 2, DIFFERS, staleness=1,
+         note="the batch its version sampled is gone; it is sampled again at the next version "
+         "(staleness 0), so from step 2 on the run differs from the uninterrupted one by design"),
+    Cell("reward_scoring", "reward", "scoring (step 2)", "reward.score", 2, SAME, default=True),
+    Cell("learner_update", "learner", "learner update (step 4)", "learner.update", 4, RESUMED,
+         default=True),
+    Cell("learner_sync", "learner", "weight transfer, before the first chunk (after step 3)",
+         "learner.sync", 3, RESUMED),
+    Cell("learner_checkpoint", "learner", "checkpoint writing (step 4, before COMPLETE)",
+         "learner.save", 2, RESUMED),
+    Cell("learner_async", "learner", "asynchronous queue (max_staleness=1), update of step 4",
+         "learner.update", 4, RESUMED, staleness=1),
+]
+BY_NAME = {c.name: c for c in CELLS}
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def world(root: Path) -> tuple[dict[str, Path], Path]:
+    """The Ray tests' tiny dataset and model (``tests/ray_fixtures.py``), built once."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from ray_fixtures import build_world
+
+    return build_world(root)
+
+
+def config(root: Path, splits: dict[str, Path], model: Path, out: Path, staleness: int):
+    sys.path.insert(0, str(REPO / "tests"))
+    from ray_fixtures import tiny_config
+
+    cfg = tiny_config(
+        root,
+        data={"source": "disk", "train_path": str(splits["train"]), "eval_path": str(splits["eval"])},
+        eval={"enabled": False},
+        logging={"wandb": False, "progress": False},
+        grpo={"steps": STEPS},
+        checkpoint={"every_n_steps": CHECKPOINT_EVERY},
+        algorithm={"max_staleness": staleness},
+    )
+    cfg.output_dir, cfg.stages = str(out), ["grpo"]
+    cfg.model = dataclasses.replace(cfg.model, name_or_path=str(model))
+    return cfg
+
+
+def fault_file(root: Path) -> Path:
+    """What ``R2DIST_FAULT`` names for the cluster's workers."""
+    return root / "fault.json"
+
+
+def start_cluster(root: Path) -> None:
+    """A private Ray cluster whose workers can arm faults from ``fault_file(root)``."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from ray_fixtures import start_local_ray
+
+    start_local_ray(num_cpus=8, env={"R2DIST_FAULT": str(fault_file(root))})
+
+
+def timed_run(cfg) -> tuple[float, Exception | None]:
+    """(seconds, the error the run stopped with or None)."""
+    from r2dist.train import pipeline
+
+    start = time.monotonic()
+    try:
+        pipeline.run(cfg)
+    except Exception as exc:  # noqa: BLE001 - the learner cells' outcome
+        return time.monotonic() - start, exc
+    return time.monotonic() - start, None
+
+
+def metrics(out: Path) -> list[dict]:
+    """Per-step metrics without the wall-clock ones."""
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if not k.startswith(TIMED)} for r in rows]
+
+
+def weights(out: Path) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(out / "models" / "grpo" / "model.safetensors")
+
+
+def same_weights(a: dict, b: dict) -> bool:
+    import torch
+
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def first_difference(a: list[dict], b: list[dict]) -> int | None:
+    """The first logged step whose metrics differ, or None."""
+    for x, y in zip(a, b, strict=False):
+        if x != y:
+            return x["step"]
+    return None if len(a) == len(b) else min(len(a), len(b)) + 1
+
+
+class Matrix:
+    """Baselines (uninterrupted runs, one per staleness) and cells, on one cluster."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.splits, self.model = world(root / "world")
+        self.baselines: dict[int, dict] = {}
+
+    def _cfg(self, name: str, staleness: int):
+        """A fresh output directory: a run left there would be resumed."""
+        shutil.rmtree(self.root / name, ignore_errors=True)
+        return config(self.root / "world", self.splits, self.model, self.root / name, staleness)
+
+    def baseline(self, staleness: int) -> dict:
+        if staleness not in self.baselines:
+            out = self.root / f"baseline_k{staleness}"
+            seconds, error = timed_run(self._cfg(out.name, staleness))
+            if error is not None:
+                raise error
+            self.baselines[staleness] = {
+                "seconds": seconds, "metrics": metrics(out), "weights": weights(out)
+            }
+        return self.baselines[staleness]
+
+    def run(self, cell: Cell) -> dict:
+        """Run ``cell``; its observed outcome and cost (compare ``outcome`` with ``cell.expect``)."""
+        base = self.baseline(cell.staleness)
+        cfg = self._cfg(cell.name, cell.staleness)
+        fault = fault_file(self.root)
+        fault.with_name(fault.name + ".fired").unlink(missing_ok=True)
+        fault.write_text(json.dumps({"point": cell.point, "nth": cell.nth}))
+        seconds, error = timed_run(cfg)
+        fired = not fault.exists()
+        fault.unlink(missing_ok=True)
+        out = Path(cfg.output_dir)
+        result = {"name": cell.name, "fired": fired, "error": _line(error)}
+        steps_lost = 0
+        if error is not None:
+            logged = len(metrics(out)) if (out / "metrics.jsonl").exists() else 0
+            resumed_from = max((_step(p) for p in (out / "checkpoints").glob("step_*/COMPLETE")), default=0)
+            steps_lost = logged - resumed_from
+            more, error2 = timed_run(cfg)  # the same command: resume=auto
+            seconds += more
+            result["resume_error"] = _line(error2)
+        got = metrics(out) if (out / "metrics.jsonl").exists() else []
+        finished = (out / "models" / "grpo" / "model.safetensors").exists()
+        equal = finished and got == base["metrics"] and same_weights(weights(out), base["weights"])
+        result.update(
+            steps=[r["step"] for r in got],
+            steps_lost=steps_lost,
+            extra_s=round(seconds - base["seconds"], 1),
+            first_difference=first_difference(got, base["metrics"]),
+            outcome=_outcome(error, finished, equal, [r["step"] for r in got]),
+        )
+        return result
+
+
+def _step(complete: Path) -> int:
+    return int(complete.parent.name.removeprefix("step_"))
+
+
+def _line(error: Exception | None) -> str | None:
+    return None if error is None else f"{type(error).__name__}: {error}"
+
+
+def _outcome(error, finished: bool, equal: bool, steps: list[int]) -> str:
+    """Every step logged once, in order, and an exported model, else FAILED."""
+    if steps != list(range(1, STEPS + 1)) or not finished:
+        return FAILED
+    if error is not None:
+        one_line = "\n" not in str(error) and "resume=auto" in str(error)
+        return RESUMED if equal and one_line else FAILED
+    return SAME if equal else DIFFERS
+
+
+# ----------------------------------------------------------------------------- the record
+
+
+def record(results: Iterable[dict], command: str) -> dict:
+    """The JSON document: how it was made, then one entry per cell."""
+    commit = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    cells = []
+    for r in results:
+        c = BY_NAME[r["name"]]
+        cells.append({**dataclasses.asdict(c), **r})
+    return {
+        "command": command,
+        "commit": commit,
+        "date": datetime.date.today().isoformat(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}",
+        "layout": "1 learner rank (DeepSpeed ZeRO-3), 1 rollout worker, 1 reward worker",
+        "steps": STEPS,
+        "checkpoint_every": CHECKPOINT_EVERY,
+        "cells": cells,
+    }
+
+
+def table(doc: dict) -> str:
+    """The markdown table docs/ray.md shows, rendered from the JSON document."""
+    head = [
+        f"Measured by `{doc['command']}` at {doc['commit']} on {doc['date']} "
+        f"({doc['machine']}; {doc['layout']}; {doc['steps']} GRPO steps, a checkpoint every "
+        f"{doc['checkpoint_every']}). Extra seconds: the faulted run (and its resume) minus "
+        "the uninterrupted run.",
+        "",
+        "| worker | killed at | steps lost | extra s | outcome |",
+        "|---|---|---|---|---|",
+    ]
+    rows = [
+        f"| {c['worker']} | {c['phase']} (`{c['point']}` #{c['nth']}) | {c['steps_lost']} "
+        f"| {c['extra_s']:+.1f} | {describe(c)} |"
+        for c in doc["cells"]
+    ]
+    return "\n".join(head + rows) + "\n"
+
+
+def describe(cell: dict) -> str:
+    text = OUTCOMES[cell["outcome"]].format(first_difference=cell["first_difference"])
+    return f"{text}: {cell['note']}" if cell["note"] else text
+
+
+def doc_table(text: str) -> str:
+    """What stands between the markers in docs/ray.md."""
+    start, end = text.index(BEGIN) + len(BEGIN) + 1, text.index(END)
+    return text[start:end]
+
+
+def write(doc: dict) -> None:
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(doc, indent=2) + "\n")
+    text = DOC.read_text()
+    start, end = text.index(BEGIN) + len(BEGIN) + 1, text.index(END)
+    DOC.write_text(text[:start] + table(doc) + text[end:])
+
+
+def main(argv: list[str] | None = None, progress: Callable[[str], None] = print) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cells", nargs="*", choices=sorted(BY_NAME), help="default: all")
+    parser.add_argument("--root", type=Path, default=Path("/tmp/r2dist_fault_matrix"))
+    args = parser.parse_args(argv)
+    import ray
+
+    os.environ.setdefault("DS_ACCELERATOR", "cpu")
+    args.root.mkdir(parents=True, exist_ok=True)
+    start_cluster(args.root)
+    try:
+        matrix = Matrix(args.root)
+        results = []
+        for cell in [BY_NAME[n] for n in args.cells] if args.cells else CELLS:
+            results.append(matrix.run(cell))
+            progress(json.dumps(results[-1]))
+    finally:
+        ray.shutdown()
+    command = "python tools/fault_matrix.py" + (f" --cells {' '.join(args.cells)}" if args.cells else "")
+    write(record(results, command))
+    bad = [r["name"] for r in results if r["outcome"] != BY_NAME[r["name"]].expect or not r["fired"]]
+    print(f"wrote {RESULTS.relative_to(REPO)} and the table in docs/ray.md; unexpected: {bad or 'none'}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
