@@ -19,6 +19,16 @@ class CallFailed(RuntimeError):
         self.index, self.cause = index, cause
 
 
+def actor_died(exc: Exception) -> bool:
+    """Whether ``exc`` says the called actor itself died (or is restarting).
+
+    Not a ``RayTaskError``: one of those means the task ran and raised, and Ray makes
+    it an instance of its cause's type too, so the error of a live actor whose own
+    call to a dead actor failed is also a ``RayActorError``.
+    """
+    return isinstance(exc, RayActorError) and not isinstance(exc, RayTaskError)
+
+
 def gather(refs: Sequence[ray.ObjectRef]) -> list:
     """Results in order. The first failure raises ``CallFailed`` at once: its peers may
     be blocked in a collective waiting for the failed one, so waiting for all would hang."""

@@ -10,6 +10,9 @@ Per-row log-probabilities stay in the object store as per-rank shards
 A rank that dies cannot be replaced (its ZeRO-3 shards die with it), so any
 failure stops the run with ``LearnerGroupError``; checkpoints are marked
 complete only after every rank has written, so the last complete one is intact.
+The one exception is a weight transfer that fails at the rollout end (an engine
+died or refused it): every rank ran its task to the end, and the rollout group
+recovers.
 """
 
 from __future__ import annotations
@@ -21,14 +24,14 @@ from typing import TYPE_CHECKING
 
 import ray
 import torch
-from ray.exceptions import RayActorError
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from r2dist.config import Config
 from r2dist.runtime.actors import LearnerActor
-from r2dist.runtime.gather import CallFailed, gather
+from r2dist.runtime.gather import CallFailed, actor_died, gather
 from r2dist.sync.backends import transfer_backend, uses_handles
 from r2dist.sync.senders import SenderSpec
+from r2dist.train.errors import RunError
 
 if TYPE_CHECKING:
     from r2dist.workers.learner import LearnerSpec
@@ -37,8 +40,8 @@ if TYPE_CHECKING:
 DRAIN_S = 30.0  # after a failed transfer, how long the other ranks get to leave it
 
 
-class LearnerGroupError(RuntimeError):
-    """A learner rank died or failed: the run cannot go on."""
+class LearnerGroupError(RunError):
+    """A learner rank died or failed: the run cannot go on (the CLI prints one line)."""
 
 
 class ShardedRows(Sequence):
@@ -108,7 +111,7 @@ class LearnerGroup:
 
     def _fail(self, rank: int, exc: Exception) -> LearnerGroupError:
         self.shutdown()  # the others may wait in a collective for the failed rank forever
-        what = "died" if isinstance(exc, RayActorError) else "failed"
+        what = "died" if actor_died(exc) else "failed"
         cause = str(exc).strip().splitlines()[-1 if what == "failed" else 0]
         return LearnerGroupError(
             f"learner rank {rank} {what} ({type(exc).__name__}: {cause}); the run stops here. "
@@ -194,20 +197,29 @@ class LearnerGroup:
         self._wait([r.init_transfer.remote(spec, list(engines)) for r, spec in zip(self.ranks, specs, strict=True)])
 
     def send_weights(self, version: int) -> Exception | None:
-        """None, or the transfer's error (an engine failed or died: the rollout group
-        recovers); a learner rank that died stops the run."""
+        """None, or the transfer's error when every rank ran its task to the end (an
+        engine died or refused the sync: the rollout group recovers). A rank that died,
+        or that is still in the transfer ``DRAIN_S`` later, stops the run."""
         refs = [r.send_weights.remote(version) for r in self.ranks]
         try:
             gather(refs)
+            return None
         except CallFailed as failed:
-            if isinstance(failed.cause, RayActorError):
+            if actor_died(failed.cause):
                 raise self._fail(failed.index, failed.cause) from failed.cause
-            # Peers may still wait in the transfer's collectives for the failed rank.
-            _, pending = ray.wait(refs, num_returns=len(refs), timeout=DRAIN_S)
-            if pending:
-                raise self._fail(failed.index, failed.cause) from failed.cause
-            return failed.cause
-        return None
+            error = failed.cause
+        # The ranks keep their collectives in step through a failed transfer: wait for all.
+        ray.wait(refs, num_returns=len(refs), timeout=DRAIN_S)
+        for rank, ref in enumerate(refs):
+            if not ray.wait([ref], timeout=0)[0]:
+                stuck = TimeoutError(f"still in weight sync {version} {DRAIN_S:g} s after: {error}")
+                raise self._fail(rank, stuck) from error
+            try:
+                ray.get(ref)
+            except Exception as exc:  # noqa: BLE001 - a rank's own death stops the run
+                if actor_died(exc):
+                    raise self._fail(rank, exc) from exc
+        return error
 
     def shutdown(self) -> None:
         """Close the ranks' transfers (their shared-memory files), then kill them."""

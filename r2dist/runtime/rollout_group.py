@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import ray
-from ray.exceptions import RayActorError
+from ray.exceptions import GetTimeoutError, RayActorError
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from r2dist.config import Config
@@ -196,11 +196,15 @@ class RolloutGroup:
             return {}
         # A member died mid-sync (or refused it): the others may wait in the transfer
         # for it, so every member is restarted and the whole transfer rebuilt.
-        dead = {}
+        dead, hung = {}, []
         for i in members:
             try:
                 alive = ray.get(self.actors[i].incarnation.remote(), timeout=DRAIN_S)
-            except Exception as exc:  # noqa: BLE001 - dead, hung or restarting: all recoverable
+            except GetTimeoutError as exc:  # still in the transfer: restarted below
+                hung.append(i)
+                dead[i] = exc
+                continue
+            except Exception as exc:  # noqa: BLE001 - dead or restarting: Ray brings it back
                 dead[i] = exc
                 continue
             if alive != self._incarnations[i]:
@@ -208,9 +212,9 @@ class RolloutGroup:
         if not dead:
             raise error
         for i in members:
-            if i not in dead:
+            if i in hung or i not in dead:
                 ray.kill(self.actors[i], no_restart=False)
-                dead[i] = error
+                dead.setdefault(i, error)
         return dead
 
     def _failures(self, members: list[int], failed: dict[int, Exception]) -> dict[int, Exception]:
@@ -221,7 +225,9 @@ class RolloutGroup:
         return out
 
     def _join(self, learners, members: list[int]) -> None:
-        key = (learners.token, tuple(members))
+        """Have the learner ranks build a transfer to ``members`` unless they hold one to
+        these very processes: a restarted worker (a new incarnation) needs a new one."""
+        key = (learners.token, tuple((i, self._incarnations[i]) for i in members))
         if self._group_key == key:
             return
         learners.init_transfer([self.actors[i] for i in members], [self.bundles[i] for i in members])

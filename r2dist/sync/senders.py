@@ -120,7 +120,11 @@ class BroadcastSender:
             push_weights(model, plan, 0, None)
             return
         version = self.client.version
-        self.client.start_weight_update()
+        try:
+            self.client.start_weight_update()
+        except BaseException:
+            push_weights(model, plan, version, None)  # the other ranks' gathers wait for ours
+            raise
         update = {"plan": [s.as_plain() for s in plan], "version": version}
         _concurrently(
             lambda: self.client.update_weights(update),
@@ -159,7 +163,10 @@ class SharedMemorySender:
         rank0 = self.spec.rank == 0
         error: BaseException | None = None
         if rank0:
-            self.client.start_weight_update()
+            try:
+                self.client.start_weight_update()
+            except BaseException as exc:  # noqa: BLE001 - the barriers below still need us
+                error = exc
         for spec, tensors in self.source.iter_buckets():
             self.buffer.write(pack(spec, tensors))
             _barrier(self.spec.world_size)

@@ -4,5 +4,6 @@ from __future__ import annotations
 
 
 class RunError(RuntimeError):
-    """An output directory, a lock or a checkpoint that stops the run; the message says
-    what is wrong and what to do, in one line (the CLI prints it and exits with 2)."""
+    """An output directory, a lock, a checkpoint or a lost learner rank that stops the
+    run; the message says what is wrong and what to do, in one line (the CLI prints it
+    and exits with 2)."""
