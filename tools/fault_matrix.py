@@ -1,7 +1,7 @@
 """The fault matrix: a worker SIGKILLed at each phase of a GRPO run, and what it costs.
 
     python tools/fault_matrix.py                 # every cell; writes the JSON and the docs table
-    python tools/fault_matrix.py --cells mid_sync_chunk reward_scoring
+    python tools/fault_matrix.py --cells mid_sync_start reward_scoring
 
 Each cell runs the GRPO stage of a smoke-sized run (the tiny model, runtime=ray,
 1 learner rank, 1 rollout worker, 1 reward worker, 4 steps, a checkpoint every 2)
@@ -67,9 +67,9 @@ CELLS = [
     Cell("rollout_generation", "rollout", "generation (step 2, right after step 1 was logged)",
          "rollout.sample", 2, SAME),
     Cell("mid_sync_start", "rollout", "weight transfer, before the first chunk",
-         "rollout.sync_start", 1, SAME),
+         "rollout.sync_start", 1, SAME, default=True),
     Cell("mid_sync_chunk", "rollout", "weight transfer, during the first chunk",
-         "rollout.sync_chunk", 1, SAME, default=True),
+         "rollout.sync_chunk", 1, SAME),
     Cell("mid_sync_finish", "rollout", "weight transfer, after the first chunk",
          "rollout.sync_finish", 1, SAME),
     Cell("rollout_async", "rollout", "asynchronous queue (max_staleness=1), generating step 2's batch",
