@@ -2,9 +2,10 @@
 
 Resolves the recipe and overrides into one ``Config``, checks every value
 (``r2dist.validate``) and runs the stages, which save it as
-``OUTPUT_DIR/config.yaml``. Configuration mistakes, and output directories or
-checkpoints a run cannot use safely, end with one ``error:`` line and exit
-status 2, never a traceback.
+``OUTPUT_DIR/config.yaml``. Configuration mistakes, output directories or
+checkpoints a run cannot use safely, and a learner rank lost under runtime=ray
+(``LearnerGroupError``: rerun with resume=auto) end with one ``error:`` line and
+exit status 2, never a traceback.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -64,9 +65,7 @@ def test_a_killed_worker_costs_what_the_matrix_says(matrix, cell):
     assert result["steps"] == list(range(1, fm.STEPS + 1))  # every step once, in order
     assert result["outcome"] == cell.expect, result
     if cell.worker == "learner":
-        assert result["error"].startswith(
-            "LearnerGroupError: learner rank 0 died (ActorDiedError"
-        ), result["error"]
+        assert re.match(r"LearnerGroupError: learner rank \d died \(ActorDiedError", result["error"])
         assert result["resume_error"] is None
     else:
         assert result["error"] is None, result["error"]

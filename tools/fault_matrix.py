@@ -59,6 +59,8 @@ class Cell:
     nth: int
     expect: str  # an OUTCOMES key
     staleness: int = 0  # algorithm.max_staleness
+    ranks: int = 1  # learner.num_ranks
+    workers: int = 1  # rollout.num_workers
     default: bool = False  # in the default test tier
     note: str = ""
 
@@ -83,6 +85,12 @@ CELLS = [
          "learner.sync", 3, RESUMED),
     Cell("learner_checkpoint", "learner", "checkpoint writing (step 4, before COMPLETE)",
          "learner.save", 2, RESUMED),
+    Cell("mid_sync_chunk_two_workers", "rollout", "weight transfer, during the first chunk, "
+         "2 rollout workers", "rollout.sync_chunk", 1, SAME, workers=2,
+         note="the live worker is restarted too (it could wait in the transfer)"),
+    Cell("learner_sync_two_ranks", "learner", "weight transfer, before the first chunk (after "
+         "step 3), 2 ZeRO-3 ranks", "learner.sync", 3, RESUMED, ranks=2,
+         note="the first rank there dies; the other, in the ZeRO-3 gather, is stopped"),
     Cell("learner_async", "learner", "asynchronous queue (max_staleness=1), update of step 4",
          "learner.update", 4, RESUMED, staleness=1),
 ]
@@ -100,7 +108,7 @@ def world(root: Path) -> tuple[dict[str, Path], Path]:
     return build_world(root)
 
 
-def config(root: Path, splits: dict[str, Path], model: Path, out: Path, staleness: int):
+def config(root: Path, splits: dict[str, Path], model: Path, out: Path, cell: Cell):
     sys.path.insert(0, str(REPO / "tests"))
     from ray_fixtures import tiny_config
 
@@ -111,7 +119,9 @@ def config(root: Path, splits: dict[str, Path], model: Path, out: Path, stalenes
         logging={"wandb": False, "progress": False},
         grpo={"steps": STEPS},
         checkpoint={"every_n_steps": CHECKPOINT_EVERY},
-        algorithm={"max_staleness": staleness},
+        algorithm={"max_staleness": cell.staleness},
+        learner={"num_ranks": cell.ranks},
+        rollout={"num_workers": cell.workers},
     )
     cfg.output_dir, cfg.stages = str(out), ["grpo"]
     cfg.model = dataclasses.replace(cfg.model, name_or_path=str(model))
@@ -175,28 +185,28 @@ class Matrix:
     def __init__(self, root: Path):
         self.root = root
         self.splits, self.model = world(root / "world")
-        self.baselines: dict[int, dict] = {}
+        self.baselines: dict[tuple[int, int, int], dict] = {}
 
-    def _cfg(self, name: str, staleness: int):
+    def _cfg(self, name: str, cell: Cell):
         """A fresh output directory: a run left there would be resumed."""
         shutil.rmtree(self.root / name, ignore_errors=True)
-        return config(self.root / "world", self.splits, self.model, self.root / name, staleness)
+        return config(self.root / "world", self.splits, self.model, self.root / name, cell)
 
-    def baseline(self, staleness: int) -> dict:
-        if staleness not in self.baselines:
-            out = self.root / f"baseline_k{staleness}"
-            seconds, error = timed_run(self._cfg(out.name, staleness))
+    def baseline(self, cell: Cell) -> dict:
+        """The uninterrupted run of ``cell``'s staleness and layout (run once)."""
+        key = (cell.staleness, cell.ranks, cell.workers)
+        if key not in self.baselines:
+            out = self.root / "baseline_k{}_r{}_w{}".format(*key)
+            seconds, error = timed_run(self._cfg(out.name, cell))
             if error is not None:
                 raise error
-            self.baselines[staleness] = {
-                "seconds": seconds, "metrics": metrics(out), "weights": weights(out)
-            }
-        return self.baselines[staleness]
+            self.baselines[key] = {"seconds": seconds, "metrics": metrics(out), "weights": weights(out)}
+        return self.baselines[key]
 
     def run(self, cell: Cell) -> dict:
         """Run ``cell``; its observed outcome and cost (compare ``outcome`` with ``cell.expect``)."""
-        base = self.baseline(cell.staleness)
-        cfg = self._cfg(cell.name, cell.staleness)
+        base = self.baseline(cell)
+        cfg = self._cfg(cell.name, cell)
         fault = fault_file(self.root)
         fault.with_name(fault.name + ".fired").unlink(missing_ok=True)
         fault.write_text(json.dumps({"point": cell.point, "nth": cell.nth}))
@@ -261,7 +271,8 @@ def record(results: Iterable[dict], command: str) -> dict:
         "commit": commit,
         "date": datetime.date.today().isoformat(),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}",
-        "layout": "1 learner rank (DeepSpeed ZeRO-3), 1 rollout worker, 1 reward worker",
+        "layout": "1 learner rank (DeepSpeed ZeRO-3), 1 rollout worker, 1 reward worker "
+        "unless the cell says otherwise",
         "steps": STEPS,
         "checkpoint_every": CHECKPOINT_EVERY,
         "cells": cells,
