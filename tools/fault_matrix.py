@@ -153,10 +153,18 @@ def timed_run(cfg) -> tuple[float, Exception | None]:
     return time.monotonic() - start, None
 
 
+def _rows(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
 def metrics(out: Path) -> list[dict]:
     """Per-step metrics without the wall-clock ones."""
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if not k.startswith(TIMED)} for r in rows]
+    return [{k: v for k, v in r.items() if not k.startswith(TIMED)} for r in _rows(out)]
+
+
+def step_seconds(out: Path) -> float:
+    """The GRPO steps' own time (a recovery inside a step counts; actor start-up does not)."""
+    return sum(r["timing_s/step"] for r in _rows(out))
 
 
 def weights(out: Path) -> dict:
@@ -200,7 +208,10 @@ class Matrix:
             seconds, error = timed_run(self._cfg(out.name, cell))
             if error is not None:
                 raise error
-            self.baselines[key] = {"seconds": seconds, "metrics": metrics(out), "weights": weights(out)}
+            self.baselines[key] = {
+                "seconds": seconds, "step_s": step_seconds(out),
+                "metrics": metrics(out), "weights": weights(out),
+            }
         return self.baselines[key]
 
     def run(self, cell: Cell) -> dict:
@@ -215,21 +226,23 @@ class Matrix:
         fault.unlink(missing_ok=True)
         out = Path(cfg.output_dir)
         result = {"name": cell.name, "fired": fired, "error": _line(error)}
-        steps_lost = 0
+        steps_lost, extra_s = 0, None
         if error is not None:
             logged = len(metrics(out)) if (out / "metrics.jsonl").exists() else 0
             resumed_from = max((_step(p) for p in (out / "checkpoints").glob("step_*/COMPLETE")), default=0)
             steps_lost = logged - resumed_from
             more, error2 = timed_run(cfg)  # the same command: resume=auto
-            seconds += more
+            extra_s = seconds + more - base["seconds"]  # whole runs: a second start-up
             result["resume_error"] = _line(error2)
         got = metrics(out) if (out / "metrics.jsonl").exists() else []
         finished = (out / "models" / "grpo" / "model.safetensors").exists()
+        if extra_s is None and got:
+            extra_s = step_seconds(out) - base["step_s"]
         equal = finished and got == base["metrics"] and same_weights(weights(out), base["weights"])
         result.update(
             steps=[r["step"] for r in got],
             steps_lost=steps_lost,
-            extra_s=round(seconds - base["seconds"], 1),
+            extra_s=None if extra_s is None else round(extra_s, 1),
             first_difference=first_difference(got, base["metrics"]),
             outcome=_outcome(error, finished, equal, [r["step"] for r in got]),
         )
@@ -284,15 +297,17 @@ def table(doc: dict) -> str:
     head = [
         f"Measured by `{doc['command']}` at {doc['commit']} on {doc['date']} "
         f"({doc['machine']}; {doc['layout']}; {doc['steps']} GRPO steps, a checkpoint every "
-        f"{doc['checkpoint_every']}). Extra seconds: the faulted run (and its resume) minus "
-        "the uninterrupted run.",
+        f"{doc['checkpoint_every']}). Extra seconds: a run that finished, its steps' time "
+        "minus the uninterrupted run's (the recovery happens inside a step); a learner cell, "
+        "the stopped run and its resume minus the uninterrupted run, whole runs with their "
+        "start-up.",
         "",
         "| worker | killed at | steps lost | extra s | outcome |",
         "|---|---|---|---|---|",
     ]
     rows = [
         f"| {c['worker']} | {c['phase']} (`{c['point']}` #{c['nth']}) | {c['steps_lost']} "
-        f"| {c['extra_s']:+.1f} | {describe(c)} |"
+        f"| {'-' if c['extra_s'] is None else format(c['extra_s'], '+.1f')} | {describe(c)} |"
         for c in doc["cells"]
     ]
     return "\n".join(head + rows) + "\n"

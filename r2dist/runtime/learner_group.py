@@ -212,7 +212,7 @@ class LearnerGroup:
         ray.wait(refs, num_returns=len(refs), timeout=DRAIN_S)
         for rank, ref in enumerate(refs):
             if not ray.wait([ref], timeout=0)[0]:
-                stuck = TimeoutError(f"still in weight sync {version} {DRAIN_S:g} s after: {error}")
+                stuck = TimeoutError(f"still in weight sync {version} {DRAIN_S:g} s after it failed")
                 raise self._fail(rank, stuck) from error
             try:
                 ray.get(ref)
