@@ -2,6 +2,7 @@
 
     python tools/fault_matrix.py                 # every cell; writes the JSON and the docs table
     python tools/fault_matrix.py --cells mid_sync_start reward_scoring
+    python tools/fault_matrix.py --render        # the docs table again from the JSON
 
 Each cell runs the GRPO stage of a smoke-sized run (the tiny model, runtime=ray,
 1 learner rank, 1 rollout worker, 1 reward worker, 4 steps, a checkpoint every 2)
@@ -27,7 +28,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -300,7 +301,8 @@ def table(doc: dict) -> str:
         f"{doc['checkpoint_every']}). Extra seconds: a run that finished, its steps' time "
         "minus the uninterrupted run's (the recovery happens inside a step); a learner cell, "
         "the stopped run and its resume minus the uninterrupted run, whole runs with their "
-        "start-up.",
+        "start-up. Steps lost: steps that had been logged and ran again after resume=auto "
+        "(the step in progress at the kill runs again too).",
         "",
         "| worker | killed at | steps lost | extra s | outcome |",
         "|---|---|---|---|---|",
@@ -327,16 +329,25 @@ def doc_table(text: str) -> str:
 def write(doc: dict) -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(doc, indent=2) + "\n")
+    render(doc)
+
+
+def render(doc: dict) -> None:
+    """Put ``table(doc)`` between the markers in docs/ray.md."""
     text = DOC.read_text()
     start, end = text.index(BEGIN) + len(BEGIN) + 1, text.index(END)
     DOC.write_text(text[:start] + table(doc) + text[end:])
 
 
-def main(argv: list[str] | None = None, progress: Callable[[str], None] = print) -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", nargs="*", choices=sorted(BY_NAME), help="default: all")
     parser.add_argument("--root", type=Path, default=Path("/tmp/r2dist_fault_matrix"))
+    parser.add_argument("--render", action="store_true", help="only re-render the docs table")
     args = parser.parse_args(argv)
+    if args.render:
+        render(json.loads(RESULTS.read_text()))
+        return 0
     import ray
 
     os.environ.setdefault("DS_ACCELERATOR", "cpu")
@@ -347,7 +358,7 @@ def main(argv: list[str] | None = None, progress: Callable[[str], None] = print)
         results = []
         for cell in [BY_NAME[n] for n in args.cells] if args.cells else CELLS:
             results.append(matrix.run(cell))
-            progress(json.dumps(results[-1]))
+            print(json.dumps(results[-1]), flush=True)
     finally:
         ray.shutdown()
     command = "python tools/fault_matrix.py" + (f" --cells {' '.join(args.cells)}" if args.cells else "")
