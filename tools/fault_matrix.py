@@ -88,7 +88,7 @@ CELLS = [
          "learner.save", 2, RESUMED),
     Cell("mid_sync_chunk_two_workers", "rollout", "weight transfer, during the first chunk, "
          "2 rollout workers", "rollout.sync_chunk", 1, SAME, workers=2,
-         note="the live worker is restarted too (it could wait in the transfer)"),
+         note="the live worker, freed from the transfer, gets the sync again"),
     Cell("learner_sync_two_ranks", "learner", "weight transfer, before the first chunk (after "
          "step 3), 2 ZeRO-3 ranks", "learner.sync", 3, RESUMED, ranks=2,
          note="the first rank there dies; the other, in the ZeRO-3 gather, is stopped"),

@@ -174,8 +174,9 @@ class LearnerGroup:
 
     # ----------------------------------------------------------------- weight transfer (see RolloutGroup)
 
-    def init_transfer(self, engines: Sequence, engine_bundles: Sequence[int]) -> None:
-        """Every rank builds its sender for ``engines`` (rollout actors in ``engine_bundles``)."""
+    def init_transfer(self, engines: Sequence, engine_bundles: Sequence[int]) -> Exception | None:
+        """Every rank builds its sender for ``engines`` (rollout actors in ``engine_bundles``);
+        None, or the error of an engine that died or failed to join (``_transfer``)."""
         backend = transfer_backend(self.cfg)
         if uses_handles(backend):
             strays = sorted(set(engine_bundles) - set(self.bundles))
@@ -194,13 +195,18 @@ class LearnerGroup:
             )
             for rank in range(len(self.ranks))
         ]
-        self._wait([r.init_transfer.remote(spec, list(engines)) for r, spec in zip(self.ranks, specs, strict=True)])
+        refs = [r.init_transfer.remote(spec, list(engines)) for r, spec in zip(self.ranks, specs, strict=True)]
+        return self._transfer(refs, "building the weight transfer")
 
     def send_weights(self, version: int) -> Exception | None:
-        """None, or the transfer's error when every rank ran its task to the end (an
-        engine died or refused the sync: the rollout group recovers). A rank that died,
-        or that is still in the transfer ``DRAIN_S`` later, stops the run."""
-        refs = [r.send_weights.remote(version) for r in self.ranks]
+        """None, or the error of an engine that died or refused sync ``version`` (``_transfer``)."""
+        return self._transfer([r.send_weights.remote(version) for r in self.ranks], f"weight sync {version}")
+
+    def _transfer(self, refs: list[ray.ObjectRef], what: str) -> Exception | None:
+        """Wait for a transfer call on every rank: None, or its error when every rank ran
+        its task to the end (an engine died or refused it: the rollout group recovers).
+        The ranks then drop their side of it, which frees engines still blocked in it.
+        A rank that died, or that is still in the transfer ``DRAIN_S`` later, stops the run."""
         try:
             gather(refs)
             return None
@@ -212,13 +218,14 @@ class LearnerGroup:
         ray.wait(refs, num_returns=len(refs), timeout=DRAIN_S)
         for rank, ref in enumerate(refs):
             if not ray.wait([ref], timeout=0)[0]:
-                stuck = TimeoutError(f"still in weight sync {version} {DRAIN_S:g} s after it failed")
+                stuck = TimeoutError(f"still in {what} {DRAIN_S:g} s after it failed")
                 raise self._fail(rank, stuck) from error
             try:
                 ray.get(ref)
             except Exception as exc:  # noqa: BLE001 - a rank's own death stops the run
                 if actor_died(exc):
                     raise self._fail(rank, exc) from exc
+        self._wait([r.shutdown_transfer.remote() for r in self.ranks])
         return error
 
     def shutdown(self) -> None:

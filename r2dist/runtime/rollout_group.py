@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import ray
-from ray.exceptions import GetTimeoutError, RayActorError
+from ray.exceptions import RayActorError
 from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
 from r2dist.config import Config
@@ -138,24 +138,29 @@ class RolloutGroup:
         return pending
 
     def _recover(self, failures: dict[int, Exception]) -> None:
-        """Wait for restarted workers and bring them to the current weights."""
+        """Wait for restarted workers and bring them to the current weights (a sync since
+        the failure may have done that already)."""
+        behind = []
         for i, exc in failures.items():
             if not _recoverable(exc):
                 raise exc
             try:
-                self._revive(i)
+                held = self._revive(i)
             except RayActorError as dead:
                 raise RolloutGroupError(
                     f"rollout worker {i} died and cannot be restarted (ray.max_restarts="
                     f"{self.cfg.ray.max_restarts}): {dead}"
                 ) from exc
-        if self.version > 0:
-            self._send(self.version, sorted(failures))
+            if held != self.version:
+                behind.append(i)
+        if behind:
+            self._send(self.version, sorted(behind))
 
-    def _revive(self, i: int) -> None:
-        """Wait for restarted worker ``i`` and note which incarnation it is."""
-        wait_alive(self.actors[i], RESTART_WAIT_S)
+    def _revive(self, i: int) -> int:
+        """Wait for restarted worker ``i``, note which incarnation it is; its weight version."""
+        held = wait_alive(self.actors[i], RESTART_WAIT_S)
         self._incarnations[i] = ray.get(self.actors[i].incarnation.remote())
+        return held
 
     # ----------------------------------------------------------------- weights
 
@@ -190,32 +195,27 @@ class RolloutGroup:
     def _broadcast(self, version: int, members: list[int]) -> dict[int, Exception]:
         """One transfer from the learner group; the members that died in it."""
         learners = self._source.learners
-        self._join(learners, members)
-        error = learners.send_weights(version)
+        error = self._join(learners, members) or learners.send_weights(version)
         if error is None:
             return {}
-        # A member died mid-sync (or refused it): the others may wait in the transfer
-        # for it, so every member is restarted and the whole transfer rebuilt.
-        dead, hung = {}, []
+        # A member died mid-sync: the learner ranks have dropped the transfer (which frees
+        # the members blocked in it); it is rebuilt and sent again to every member that
+        # does not hold ``version``, the restarted ones and those whose sync broke.
+        self._group_key = None
+        died, behind = False, {}
         for i in members:
             try:
                 alive = ray.get(self.actors[i].incarnation.remote(), timeout=DRAIN_S)
-            except GetTimeoutError as exc:  # still in the transfer: restarted below
-                hung.append(i)
-                dead[i] = exc
-                continue
+                held = ray.get(self.actors[i].ping.remote(), timeout=DRAIN_S)
             except Exception as exc:  # noqa: BLE001 - dead or restarting: Ray brings it back
-                dead[i] = exc
+                died, behind[i] = True, exc
                 continue
-            if alive != self._incarnations[i]:
-                dead[i] = RuntimeError(f"rollout worker {i} restarted during sync {version}")
-        if not dead:
+            died = died or alive != self._incarnations[i]
+            if alive != self._incarnations[i] or held != version:
+                behind[i] = error
+        if not died:
             raise error
-        for i in members:
-            if i in hung or i not in dead:
-                ray.kill(self.actors[i], no_restart=False)
-                dead.setdefault(i, error)
-        return dead
+        return behind
 
     def _failures(self, members: list[int], failed: dict[int, Exception]) -> dict[int, Exception]:
         out = {members[pos]: exc for pos, exc in failed.items()}
@@ -224,14 +224,18 @@ class RolloutGroup:
                 raise exc
         return out
 
-    def _join(self, learners, members: list[int]) -> None:
+    def _join(self, learners, members: list[int]) -> Exception | None:
         """Have the learner ranks build a transfer to ``members`` unless they hold one to
-        these very processes: a restarted worker (a new incarnation) needs a new one."""
+        these very processes (a restarted worker, a new incarnation, needs a new one);
+        None, or the error of a member that died meanwhile."""
         key = (learners.token, tuple((i, self._incarnations[i]) for i in members))
         if self._group_key == key:
-            return
-        learners.init_transfer([self.actors[i] for i in members], [self.bundles[i] for i in members])
-        self._group_key = key
+            return None
+        engines = [self.actors[i] for i in members]
+        error = learners.init_transfer(engines, [self.bundles[i] for i in members])
+        if error is None:
+            self._group_key = key
+        return error
 
     # ----------------------------------------------------------------- checks and teardown
 

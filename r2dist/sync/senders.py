@@ -83,6 +83,28 @@ def _concurrently(rpc: Callable[[], None], local: Callable[[], object]) -> None:
         raise errors[0]
 
 
+def _serving(serve: Callable[[], None], rpc: Callable[[], None]) -> None:
+    """Run ``serve`` (rank 0's side of a rendezvous) beside ``rpc`` (the engines joining it).
+
+    An ``rpc`` that fails (an engine died) raises at once, since nobody will join: the
+    serving thread is left to give up at its store's timeout.
+    """
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            serve()
+        except BaseException as exc:  # noqa: BLE001 - re-raised below
+            errors.append(exc)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    rpc()
+    thread.join()
+    if errors:
+        raise errors[0]
+
+
 class BroadcastSender:
     """``broadcast``: rank 0 broadcasts each gathered bucket to every engine over gloo."""
 
@@ -111,7 +133,7 @@ class BroadcastSender:
             sender.group = SyncGroup(host, port, 0, size, "gloo", spec.timeout_s)
 
         # The engines join the group while rank 0 serves its store.
-        _concurrently(lambda: client.init_weight_transfer_engine(info), join)
+        _serving(join, lambda: client.init_weight_transfer_engine(info))
         return sender
 
     def send_weights(self) -> None:
