@@ -4,7 +4,7 @@
 their answers; ``submit`` starts the same and returns at once (the asynchronous
 schedule's rollouts, ``r2dist.train.rollout_queue``). Given the learner group's ``WeightsHandle``, ``load_weights``
 has the learner ranks build their weight senders for the workers (once per
-learner group and member set: ``r2dist.sync``, whose backend the layout picks)
+learner group and set of member processes: ``r2dist.sync``, whose backend the layout picks)
 and send; learner rank 0 drives the workers directly, and the tensors never
 pass through the driver.
 
@@ -12,7 +12,8 @@ Versions: every worker holds a weight version; ``generate`` sends the version
 the controller last loaded, and a worker holding another (a restart, a failed
 sync) refuses, so a batch never mixes weights. A worker that dies is restarted
 by Ray (``ray.max_restarts``), re-synced from the learner, and its share of the
-call retried.
+call retried; a sync it died in is sent again, at the same version, to every
+member without it (docs/ray.md, "Fault matrix").
 """
 
 from __future__ import annotations
@@ -193,7 +194,7 @@ class RolloutGroup:
         return self._failures(members, failed)
 
     def _broadcast(self, version: int, members: list[int]) -> dict[int, Exception]:
-        """One transfer from the learner group; the members that died in it."""
+        """One transfer from the learner group; the members to send it again (none: done)."""
         learners = self._source.learners
         error = self._join(learners, members) or learners.send_weights(version)
         if error is None:
