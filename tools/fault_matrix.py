@@ -5,8 +5,8 @@
     python tools/fault_matrix.py --render        # the docs table again from the JSON
 
 Each cell runs the GRPO stage of a smoke-sized run (the tiny model, runtime=ray,
-1 learner rank, 1 rollout worker, 1 reward worker, 4 steps, a checkpoint every 2)
-in-process on one private Ray cluster, with a fault armed through
+1 learner rank, 1 rollout worker, 1 reward worker unless the cell says otherwise,
+4 steps, a checkpoint every 2) in-process on one private Ray cluster, with a fault armed through
 ``r2dist.faults`` (the worker kills its own process at a named point). Rollout
 and reward cells must finish every step with the per-step metrics and the final
 weights of an uninterrupted run with the same seed; learner cells must stop with
