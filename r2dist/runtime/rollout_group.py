@@ -4,7 +4,7 @@
 their answers; ``submit`` starts the same and returns at once (the asynchronous
 schedule's rollouts, ``r2dist.train.rollout_queue``). Given the learner group's ``WeightsHandle``, ``load_weights``
 has the learner ranks build their weight senders for the workers (once per
-learner group and member set: ``r2dist.sync``, whose backend the layout picks)
+learner group and set of member processes: ``r2dist.sync``, whose backend the layout picks)
 and send; learner rank 0 drives the workers directly, and the tensors never
 pass through the driver.
 
@@ -12,7 +12,8 @@ Versions: every worker holds a weight version; ``generate`` sends the version
 the controller last loaded, and a worker holding another (a restart, a failed
 sync) refuses, so a batch never mixes weights. A worker that dies is restarted
 by Ray (``ray.max_restarts``), re-synced from the learner, and its share of the
-call retried.
+call retried; a sync it died in is sent again, at the same version, to every
+member without it (docs/ray.md, "Fault matrix").
 """
 
 from __future__ import annotations
@@ -147,24 +148,29 @@ class RolloutGroup:
             raise errors[0]
 
     def _recover(self, failures: dict[int, Exception]) -> None:
-        """Wait for restarted workers and bring them to the current weights."""
+        """Wait for restarted workers and bring them to the current weights (a sync since
+        the failure may have done that already)."""
+        behind = []
         for i, exc in failures.items():
             if not _recoverable(exc):
                 raise exc
             try:
-                self._revive(i)
+                held = self._revive(i)
             except RayActorError as dead:
                 raise RolloutGroupError(
                     f"rollout worker {i} died and cannot be restarted (ray.max_restarts="
                     f"{self.cfg.ray.max_restarts}): {dead}"
                 ) from exc
-        if self.version > 0:
-            self._send(self.version, sorted(failures))
+            if held != self.version:
+                behind.append(i)
+        if behind:
+            self._send(self.version, sorted(behind))
 
-    def _revive(self, i: int) -> None:
-        """Wait for restarted worker ``i`` and note which incarnation it is."""
-        wait_alive(self.actors[i], RESTART_WAIT_S)
+    def _revive(self, i: int) -> int:
+        """Wait for restarted worker ``i``, note which incarnation it is; its weight version."""
+        held = wait_alive(self.actors[i], RESTART_WAIT_S)
         self._incarnations[i] = ray.get(self.actors[i].incarnation.remote())
+        return held
 
     # ----------------------------------------------------------------- weights
 
@@ -197,30 +203,29 @@ class RolloutGroup:
         return self._failures(members, failed)
 
     def _broadcast(self, version: int, members: list[int]) -> dict[int, Exception]:
-        """One transfer from the learner group; the members that died in it."""
+        """One transfer from the learner group; the members to send it again (none: done)."""
         learners = self._source.learners
-        self._join(learners, members)
-        error = learners.send_weights(version)
+        error = self._join(learners, members) or learners.send_weights(version)
         if error is None:
             return {}
-        # A member died mid-sync (or refused it): the others may wait in the transfer
-        # for it, so every member is restarted and the whole transfer rebuilt.
-        dead = {}
+        # A member died mid-sync: the learner ranks have dropped the transfer (which frees
+        # the members blocked in it); it is rebuilt and sent again to every member that
+        # does not hold ``version``, the restarted ones and those whose sync broke.
+        self._group_key = None
+        died, behind = False, {}
         for i in members:
             try:
                 alive = ray.get(self.actors[i].incarnation.remote(), timeout=DRAIN_S)
-            except Exception as exc:  # noqa: BLE001 - dead, hung or restarting: all recoverable
-                dead[i] = exc
+                held = ray.get(self.actors[i].ping.remote(), timeout=DRAIN_S)
+            except Exception as exc:  # noqa: BLE001 - dead or restarting: Ray brings it back
+                died, behind[i] = True, exc
                 continue
-            if alive != self._incarnations[i]:
-                dead[i] = RuntimeError(f"rollout worker {i} restarted during sync {version}")
-        if not dead:
+            died = died or alive != self._incarnations[i]
+            if alive != self._incarnations[i] or held != version:
+                behind[i] = error
+        if not died:
             raise error
-        for i in members:
-            if i not in dead:
-                ray.kill(self.actors[i], no_restart=False)
-                dead[i] = error
-        return dead
+        return behind
 
     def _failures(self, members: list[int], failed: dict[int, Exception]) -> dict[int, Exception]:
         out = {members[pos]: exc for pos, exc in failed.items()}
@@ -229,12 +234,18 @@ class RolloutGroup:
                 raise exc
         return out
 
-    def _join(self, learners, members: list[int]) -> None:
-        key = (learners.token, tuple(members))
+    def _join(self, learners, members: list[int]) -> Exception | None:
+        """Have the learner ranks build a transfer to ``members`` unless they hold one to
+        these very processes (a restarted worker, a new incarnation, needs a new one);
+        None, or the error of a member that died meanwhile."""
+        key = (learners.token, tuple((i, self._incarnations[i]) for i in members))
         if self._group_key == key:
-            return
-        learners.init_transfer([self.actors[i] for i in members], [self.bundles[i] for i in members])
-        self._group_key = key
+            return None
+        engines = [self.actors[i] for i in members]
+        error = learners.init_transfer(engines, [self.bundles[i] for i in members])
+        if error is None:
+            self._group_key = key
+        return error
 
     # ----------------------------------------------------------------- checks and teardown
 
