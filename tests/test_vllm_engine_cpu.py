@@ -180,6 +180,22 @@ def test_ipc_handles_cross_vllms_process_boundary_with_the_engines_environment(m
     assert engine_environment("r2dist_shm") == {}  # r2dist's own engines send plain data
 
 
+def test_the_smoke_recipe_runs_on_vllm_in_one_process(tmp_path) -> None:
+    """``recipe=smoke rollout.engine=vllm`` (runtime=local): SFT, then GRPO sampling from
+    vLLM and syncing into it through ``r2dist_shm`` every step, evaluations on vLLM."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "r2dist.launch", "recipe=smoke", "rollout.engine=vllm",
+           "eval.base=false", f"output_dir={out}"]  # fmt: skip
+    env = {**os.environ, "VLLM_CPU_KVCACHE_SPACE": "1", "WANDB_MODE": "offline"}
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1200)
+    assert run.returncode == 0, run.stderr[-4000:]
+    assert "Creating weight transfer engine: SharedMemoryEngine" in run.stdout + run.stderr
+    steps = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len([m for m in steps if "actor/pg_loss" in m]) == 2
+    stages = json.loads((out / "summary.json").read_text())["stages"]
+    assert {"sft", "grpo"} <= set(stages) and stages["grpo"]["num_samples"] == 8
+
+
 # --- the Ray layouts with real vLLM engines -------------------------------------------------
 
 REHEARSALS = {
