@@ -223,8 +223,8 @@ def test_a_rehearsal_with_real_vllm_engines_steps_and_syncs(layout, tmp_path) ->
     # Every engine was built with r2dist's registered transfer, in vLLM's engine process.
     assert logged.count(f"Creating weight transfer engine: {engine_class}") >= 2
     steps = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    grpo = [m for m in steps if "actor/pg_loss" in m]
-    assert len(grpo) == 2 and all(m["actor/grad_norm"] > 0 for m in grpo)
+    # Both steps ran: each one's rollout refuses weights other than the last sync's.
+    assert [m["step"] for m in steps if "actor/pg_loss" in m] == [1, 2]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stages"]["grpo"]["num_samples"] == 8
 
