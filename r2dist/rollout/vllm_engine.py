@@ -40,7 +40,7 @@ from r2dist.rollout.vllm_inputs import (
     vllm_prompt,
 )
 from r2dist.sync.backends import transfer_backend
-from r2dist.sync.buckets import check_version, pack, plan_for
+from r2dist.sync.buckets import check_version, largest_bucket_bytes, pack, plan_for
 from r2dist.sync.receivers import own_handle
 from r2dist.sync.shared_memory import SharedBuffer, buffer_path
 from r2dist.sync.vllm_plugin import VLLM_CPU_BACKENDS
@@ -180,7 +180,8 @@ class VLLMRolloutEngine:
     def generate(
         self, prompts: Sequence[EncodedPrompt], n: int, params: SamplingParams
     ) -> list[list[Generation]]:
-        """``n`` samples per prompt, prompt-major, with the sampler's token log-probs."""
+        """``n`` samples per prompt, prompt-major, with each token's behaviour log-prob (the
+        learner's quantity: ``llm_kwargs`` sets ``logprobs_mode``)."""
         self.wake_up()
         requests = [vllm_prompt(p, self.processor) for p in prompts]
         sampling = [
@@ -241,7 +242,7 @@ class VLLMRolloutEngine:
         named = [(name, t.detach().cpu()) for name, t in weights.items()]
         plan = plan_for(named, self.bucket_bytes)
         tensors = dict(named)
-        buffer = SharedBuffer(buffer_path(uuid.uuid4().hex, self.device_key), max(s.nbytes for s in plan))
+        buffer = SharedBuffer(buffer_path(uuid.uuid4().hex, self.device_key), largest_bucket_bytes(plan))
         try:
             self.start_weight_update(version)
             for spec in plan:
