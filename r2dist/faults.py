@@ -7,7 +7,10 @@ armed process and one ``is None`` test everywhere else. The process that gets
 there first claims the fault by renaming the file to ``PATH.fired`` (atomic: one
 process fires, and the actor Ray restarts finds nothing to arm), then kills
 itself with SIGKILL, as the OOM killer or a lost node would: no exception, no
-cleanup. ``tests/test_fault_matrix.py`` drives it; the points are ``POINTS``.
+cleanup. With ``"target": "engine"`` it SIGKILLs its child processes instead (a
+vLLM engine's engine core) and carries on, as when a GPU fault takes the engine
+alone. ``tests/test_fault_matrix.py`` and the vLLM CPU tier drive it; the points
+are ``POINTS``.
 """
 
 from __future__ import annotations
@@ -16,13 +19,16 @@ import json
 import os
 import signal
 
+import psutil
+
 ENV = "R2DIST_FAULT"
 
 # point -> the moment it marks (docs/ray.md, "Fault matrix")
 POINTS = {
     "rollout.sample": "a rollout worker starts generating a batch",
     "rollout.sync_start": "a rollout worker is told a weight sync begins (before the first chunk)",
-    "rollout.sync_chunk": "a rollout worker has the first chunk's header, its bytes in flight",
+    "rollout.sync_chunk": "a rollout worker has the first chunk's header, its bytes in flight "
+    "(a vLLM engine: the chunk is handed to the engine next)",
     "rollout.sync_finish": "a rollout worker has every chunk, before it commits the version",
     "reward.score": "a reward worker starts scoring its chunk",
     "learner.update": "a learner rank starts its GRPO update",
@@ -30,7 +36,9 @@ POINTS = {
     "learner.save": "a learner rank has written its checkpoint files, before COMPLETE",
 }
 
-_armed: tuple[str, int, str] | None = None  # (point, nth, file) in the process that may fire
+TARGETS = ("self", "engine")
+
+_armed: tuple[str, int, str, str] | None = None  # (point, nth, file, target) where it may fire
 _count = 0
 
 
@@ -44,20 +52,27 @@ def arm() -> None:
         spec = json.load(f)
     if spec["point"] not in POINTS:
         raise ValueError(f"{ENV}: unknown fault point '{spec['point']}' (one of {sorted(POINTS)})")
-    _armed, _count = (spec["point"], int(spec.get("nth", 1)), path), 0
+    target = spec.get("target", "self")
+    if target not in TARGETS:
+        raise ValueError(f"{ENV}: unknown fault target '{target}' (one of {list(TARGETS)})")
+    _armed, _count = (spec["point"], int(spec.get("nth", 1)), path, target), 0
 
 
 def reached(point: str) -> None:
-    """Kill this process here if it is armed for ``point`` and this is the Nth time."""
+    """Kill this process (or its children) here if it is armed for ``point`` and this is the
+    Nth time."""
     global _armed, _count
     if _armed is None or _armed[0] != point:
         return
     _count += 1
     if _count < _armed[1]:
         return
-    path, _armed = _armed[2], None
+    (_, _, path, target), _armed = _armed, None
     try:
         os.rename(path, path + ".fired")  # claim it: another armed process may race here
     except FileNotFoundError:
         return
-    os.kill(os.getpid(), signal.SIGKILL)
+    if target == "self":
+        os.kill(os.getpid(), signal.SIGKILL)
+    for child in psutil.Process().children():
+        child.send_signal(signal.SIGKILL)

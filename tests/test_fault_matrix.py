@@ -109,3 +109,25 @@ def test_a_fault_kills_its_process_the_nth_time_and_only_once(tmp_path):
     assert again.returncode == 0 and len(again.stdout.split()) == 5
     other = _reach(tmp_path, "reward.score", 5, {"point": "learner.save", "nth": 1})
     assert other.returncode == 0 and (tmp_path / "fault.json").exists()
+
+
+def test_an_engine_fault_kills_the_children_and_spares_the_process(tmp_path):
+    """``"target": "engine"``: the vLLM cells kill a rollout actor's engine core, not the actor."""
+    fault = tmp_path / "fault.json"
+    fault.write_text(json.dumps({"point": "rollout.sample", "target": "engine"}))
+    code = (
+        "import subprocess, sys\n"
+        "from r2dist import faults\n"
+        "child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+        "faults.arm()\n"
+        "faults.reached('rollout.sample')\n"
+        "print(child.wait(), flush=True)\n"
+    )
+    env = {**os.environ, "R2DIST_FAULT": str(fault)}
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == [str(-signal.SIGKILL)] and (tmp_path / "fault.json.fired").exists()
+    fault.write_text(json.dumps({"point": "rollout.sample", "target": "gpu"}))
+    refused = subprocess.run([sys.executable, "-c", "from r2dist import faults; faults.arm()"],
+                             env=env, capture_output=True, text=True)  # fmt: skip
+    assert refused.returncode == 1 and "unknown fault target 'gpu'" in refused.stderr

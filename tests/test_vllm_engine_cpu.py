@@ -252,3 +252,57 @@ def test_a_replaced_rollout_group_waits_for_its_engines_processes(world) -> None
         assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
     finally:
         ray.shutdown()
+
+
+# --- a vLLM engine process killed (issue 24: the fault matrix's vLLM cells) -------------------
+
+ENGINE_KILLS = {
+    # The engine core dies as the actor starts a batch: the generate that follows waits on it.
+    "generation": "rollout.sample",
+    # ... after the first chunk of a sync reached the actor, before it went into the engine.
+    "weight-transfer": "rollout.sync_chunk",
+}
+
+
+@pytest.mark.parametrize("phase", sorted(ENGINE_KILLS))
+def test_a_killed_engine_process_costs_its_actor_a_restart_not_the_batch(world, phase, tmp_path) -> None:
+    """The engine core SIGKILLed (``R2DIST_FAULT`` target ``engine``) under a live rollout
+    actor: the actor's watchdog ends it (``rollout.engine_watchdog``), Ray restarts it with
+    a new engine, and the group re-syncs it and gets the batch at the version it asked for,
+    the same tokens a healthy engine gives. The weights go into the engine through the
+    ``r2dist_shm`` engine of a colocated layout, from the driver's object store (no learner
+    group: the engine side of the transfer is the one a learner's send drives)."""
+    import ray
+    from ray_fixtures import start_local_ray
+
+    from r2dist.runtime.rollout_group import RolloutGroup
+
+    cfg, splits, model_dir = world
+    cfg = dataclasses.replace(cfg, runtime="ray", ray=dataclasses.replace(cfg.ray, colocate=True))
+    fault = tmp_path / "fault.json"
+    fault.write_text(json.dumps({"point": ENGINE_KILLS[phase], "target": "engine"}))
+    start_local_ray(num_cpus=2, env={"R2DIST_FAULT": str(fault)})
+    try:
+        pg = ray.util.placement_group([{"CPU": 1}])
+        ray.get(pg.ready())
+        group = RolloutGroup(cfg, model_dir, splits, pg, [0])
+        first = list(group._incarnations)
+        model = load_model(model_dir, cfg.model).eval()
+        torch.manual_seed(3)
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+        group.load_weights(dict(ModelWeights(model, cfg.ray.sync_bucket_mb).iter_full()), 1)
+        params = SamplingParams(temperature=1.0, max_new_tokens=12, seed=11)
+        groups = group.generate("train", IDS, 2, params)
+
+        assert Path(f"{fault}.fired").exists()  # the engine was killed, at that phase
+        assert group._incarnations != first  # its actor ended and Ray restarted it
+        assert ray.get(group.actors[0].ping.remote()) == 1
+        assert {g.version for group_ in groups for g in group_} == {1}
+        again = group.generate("train", IDS, 2, params)
+        assert [[g.token_ids for g in x] for x in again] == [[g.token_ids for g in x] for x in groups]
+        group.shutdown()
+    finally:
+        ray.shutdown()
+

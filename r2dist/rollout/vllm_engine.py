@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import uuid
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,8 +31,10 @@ from typing import Any
 import torch
 
 from r2dist.config import Config
+from r2dist import faults
 from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
 from r2dist.rollout.base import Generation, SamplingParams
+from r2dist.rollout.engine_watchdog import EngineWatchdog, child_pids, started_processes
 from r2dist.rollout.vllm_inputs import (
     prompt_seed,
     response_logprobs,
@@ -165,7 +168,12 @@ class VLLMRolloutEngine:
         kwargs = llm_kwargs(cfg, model_path, enforce_eager)
         self.backend = kwargs["weight_transfer_config"]["backend"]
         os.environ.update(engine_environment(self.backend))  # the engine core inherits it
+        before = child_pids()
         self.llm = vllm.LLM(**kwargs)
+        # A dead engine core leaves vLLM's client waiting without an error: end this
+        # process instead (``engine_watchdog``); stopped before any deliberate shutdown.
+        self._watchdog = EngineWatchdog(started_processes(before))
+        weakref.finalize(self, self._watchdog.stop)
         self._sampling_params = vllm.SamplingParams
         self.processor = processor
         self.sleep_when_idle = cfg.rollout.sleep_when_idle
@@ -213,6 +221,7 @@ class VLLMRolloutEngine:
     def shutdown(self) -> None:
         """Stop vLLM's engine-core process and wait for it to exit (an engine built next
         on the same GPU would otherwise profile memory the old one still holds)."""
+        self._watchdog.stop()
         self.llm.llm_engine.engine_core.shutdown()
 
     def sleep(self) -> None:
@@ -262,6 +271,7 @@ class VLLMRolloutEngine:
         self.llm.start_weight_update()
 
     def update_weights(self, update_info: dict[str, Any]) -> None:
+        faults.reached("rollout.sync_chunk")  # a chunk is in this process, not yet in the engine
         self.llm.update_weights({"update_info": self._engine_update_info(update_info)})
 
     def _engine_update_info(self, update_info: dict[str, Any]) -> dict[str, Any]:
