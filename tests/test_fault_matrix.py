@@ -9,8 +9,8 @@ killed in its update and resumed); the whole matrix is behind the
     python -m pytest -m fault_matrix tests/test_fault_matrix.py
 
 ``python tools/fault_matrix.py`` runs the same cells and writes
-``docs/results/fault_matrix.json`` and the table in docs/ray.md, which
-``test_the_docs_table_is_the_recorded_matrix`` checks.
+``docs/results/fault_matrix.json``; ``test_the_recorded_matrix_is_every_cell_as_expected``
+checks that file, ``tests/test_figures.py`` the table docs/ray.md renders from it.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ import pytest
 import ray
 from ray.exceptions import ActorDiedError, ActorUnavailableError, RayTaskError
 
+from r2dist import results
 from r2dist.runtime.gather import actor_died
 
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "fault_matrix.py"
@@ -71,11 +72,10 @@ def test_a_killed_worker_costs_what_the_matrix_says(matrix, cell):
         assert result["error"] is None, result["error"]
 
 
-def test_the_docs_table_is_the_recorded_matrix():
-    doc = json.loads(fm.RESULTS.read_text())
-    assert [c["name"] for c in doc["cells"]] == [c.name for c in fm.CELLS]  # the whole matrix
-    assert all(c["fired"] and c["outcome"] == c["expect"] for c in doc["cells"])
-    assert fm.doc_table(fm.DOC.read_text()) == fm.table(doc)
+def test_the_recorded_matrix_is_every_cell_as_expected():
+    cells = results.load(fm.RESULTS)["figures"]["cells"]
+    assert [c["name"] for c in cells] == [c.name for c in fm.CELLS]  # the whole matrix
+    assert all(c["fired"] and c["outcome"] == c["expect"] for c in cells)
 
 
 def test_a_task_that_raised_is_not_its_actors_death():

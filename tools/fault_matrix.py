@@ -2,7 +2,7 @@
 
     python tools/fault_matrix.py                 # every cell; writes the JSON and the docs table
     python tools/fault_matrix.py --cells mid_sync_start reward_scoring
-    python tools/fault_matrix.py --render        # the docs table again from the JSON
+    python tools/render_figures.py               # the docs table again from the JSON
 
 Each cell runs the GRPO stage of a smoke-sized run (the tiny model, runtime=ray,
 1 learner rank, 1 rollout worker, 1 reward worker unless the cell says otherwise,
@@ -11,21 +11,18 @@ Each cell runs the GRPO stage of a smoke-sized run (the tiny model, runtime=ray,
 and reward cells must finish every step with the per-step metrics and the final
 weights of an uninterrupted run with the same seed; learner cells must stop with
 one ``LearnerGroupError`` line and continue under ``resume=auto`` to the same
-metrics and weights. The result goes to ``docs/results/fault_matrix.json`` and
-the table between the markers in ``docs/ray.md`` is rendered from it
-(``tests/test_fault_matrix.py`` runs the same cells and checks the table).
+metrics and weights. The result goes to ``docs/results/fault_matrix.json``
+(``r2dist.results``) and ``tools/render_figures.py`` renders the table in
+``docs/ray.md`` from it (``tests/test_fault_matrix.py`` runs the same cells).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
 import os
-import platform
 import shutil
-import subprocess
 import sys
 import time
 from collections.abc import Iterable
@@ -33,8 +30,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "docs" / "results" / "fault_matrix.json"
-DOC = REPO / "docs" / "ray.md"
-BEGIN, END = "<!-- fault-matrix:begin -->", "<!-- fault-matrix:end -->"
 STEPS, CHECKPOINT_EVERY = 4, 2
 # Metrics that are wall-clock measurements: the only ones a fault may change.
 TIMED = ("time", "timing_s/", "perf/", "async/rollout_idle_ratio", "async/learner_idle_ratio")
@@ -271,20 +266,10 @@ def _outcome(error, finished: bool, equal: bool, steps: list[int]) -> str:
 # ----------------------------------------------------------------------------- the record
 
 
-def record(results: Iterable[dict], command: str) -> dict:
-    """The JSON document: how it was made, then one entry per cell."""
-    commit = subprocess.run(
-        ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
-    cells = []
-    for r in results:
-        c = BY_NAME[r["name"]]
-        cells.append({**dataclasses.asdict(c), **r})
+def figures(results: Iterable[dict]) -> dict:
+    """The result file's figures: the layout, then one entry per cell."""
+    cells = [{**dataclasses.asdict(BY_NAME[r["name"]]), **r} for r in results]
     return {
-        "command": command,
-        "commit": commit,
-        "date": datetime.date.today().isoformat(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}",
         "layout": "1 learner rank (DeepSpeed ZeRO-3), 1 rollout worker, 1 reward worker "
         "unless the cell says otherwise",
         "steps": STEPS,
@@ -294,11 +279,13 @@ def record(results: Iterable[dict], command: str) -> dict:
 
 
 def table(doc: dict) -> str:
-    """The markdown table docs/ray.md shows, rendered from the JSON document."""
+    """The markdown table docs/ray.md shows, from the result file (``tools/render_figures.py``)."""
+    from render_figures import provenance
+
+    f = doc["figures"]
     head = [
-        f"Measured by `{doc['command']}` at {doc['commit']} on {doc['date']} "
-        f"({doc['machine']}; {doc['layout']}; {doc['steps']} GRPO steps, a checkpoint every "
-        f"{doc['checkpoint_every']}). Extra seconds: a run that finished, its steps' time "
+        f"{provenance(doc)}; {f['layout']}; {f['steps']} GRPO steps, a checkpoint every "
+        f"{f['checkpoint_every']}. Extra seconds: a run that finished, its steps' time "
         "minus the uninterrupted run's (the recovery happens inside a step); a learner cell, "
         "the stopped run and its resume minus the uninterrupted run, whole runs with their "
         "start-up. Steps lost: steps that had been logged and ran again after resume=auto "
@@ -310,7 +297,7 @@ def table(doc: dict) -> str:
     rows = [
         f"| {c['worker']} | {c['phase']} (`{c['point']}` #{c['nth']}) | {c['steps_lost']} "
         f"| {'-' if c['extra_s'] is None else format(c['extra_s'], '+.1f')} | {describe(c)} |"
-        for c in doc["cells"]
+        for c in f["cells"]
     ]
     return "\n".join(head + rows) + "\n"
 
@@ -320,34 +307,12 @@ def describe(cell: dict) -> str:
     return f"{text}: {cell['note']}" if cell["note"] else text
 
 
-def doc_table(text: str) -> str:
-    """What stands between the markers in docs/ray.md."""
-    start, end = text.index(BEGIN) + len(BEGIN) + 1, text.index(END)
-    return text[start:end]
-
-
-def write(doc: dict) -> None:
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(doc, indent=2) + "\n")
-    render(doc)
-
-
-def render(doc: dict) -> None:
-    """Put ``table(doc)`` between the markers in docs/ray.md."""
-    text = DOC.read_text()
-    start, end = text.index(BEGIN) + len(BEGIN) + 1, text.index(END)
-    DOC.write_text(text[:start] + table(doc) + text[end:])
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", nargs="*", choices=sorted(BY_NAME), help="default: all")
     parser.add_argument("--root", type=Path, default=Path("/tmp/r2dist_fault_matrix"))
-    parser.add_argument("--render", action="store_true", help="only re-render the docs table")
+    parser.add_argument("--result", type=Path, default=RESULTS, help="the result file to write")
     args = parser.parse_args(argv)
-    if args.render:
-        render(json.loads(RESULTS.read_text()))
-        return 0
     import ray
 
     os.environ.setdefault("DS_ACCELERATOR", "cpu")
@@ -361,10 +326,15 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(results[-1]), flush=True)
     finally:
         ray.shutdown()
-    command = "python tools/fault_matrix.py" + (f" --cells {' '.join(args.cells)}" if args.cells else "")
-    write(record(results, command))
+    from render_figures import render_all
+
+    from r2dist import results as result_files
+
+    result_files.write(args.result, figures(results))
+    if args.result == RESULTS:
+        render_all()
     bad = [r["name"] for r in results if r["outcome"] != BY_NAME[r["name"]].expect or not r["fired"]]
-    print(f"wrote {RESULTS.relative_to(REPO)} and the table in docs/ray.md; unexpected: {bad or 'none'}")
+    print(f"wrote {args.result} and the docs' figure blocks; unexpected: {bad or 'none'}")
     return 1 if bad else 0
 
 

@@ -1,0 +1,149 @@
+"""Render the docs' figure blocks from their result files in docs/results/.
+
+    python tools/render_figures.py            # rewrite every block in README.md and docs/*.md
+    python tools/render_figures.py --check    # exit 1 naming each block that differs
+
+A block is the text between ``<!-- figures:NAME -->`` and ``<!-- /figures:NAME -->``;
+``RENDERERS[NAME]`` names its result file and the function that turns that file
+into the block's text, so a quoted figure is never typed by hand
+(``tests/test_figures.py`` re-renders every block and compares).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # fault_matrix, when imported as a file
+
+import fault_matrix  # noqa: E402
+
+from r2dist import results  # noqa: E402
+
+REPO = results.REPO
+DOCS = ("README.md", "docs/*.md", "cluster/README.md")
+BLOCK = re.compile(r"(<!-- figures:([\w.-]+) -->\n)(.*?)(<!-- /figures:\2 -->)", re.DOTALL)
+
+
+def provenance(doc: dict[str, Any]) -> str:
+    """Where a block's figures come from: the command, commit, date and machine."""
+    m = doc["machine"]
+    parts = [f"{m['cores']} cores" if "cores" in m else None, m.get("cpu"), m.get("system")]
+    if "python" in m:
+        parts.append(f"Python {m['python']}")
+    parts += [f"{k} {v}" for k, v in m.get("packages", {}).items()]
+    where = ", ".join(p for p in parts if p)
+    return f"Measured by `{doc['command']}` at {doc['commit']} on {doc['date']} ({where})"
+
+
+def _m(x: float | None) -> str:
+    return "–" if x is None else f"{x:.3f}"
+
+
+def _pm(pair: list[float], digits: int = 3) -> str:
+    """``[mean, s.e.]`` as ``+0.029 ± 0.012`` (a minus sign for negatives)."""
+    mean, se = pair
+    return f"{mean:+.{digits}f} ± {se:.{digits}f}".replace("-", "−")
+
+
+def local_run(doc: dict[str, Any]) -> str:
+    """The README's local-run table: per stage, valid answers, `stp3` L2, collision, reward."""
+    f = doc["figures"]
+    wall = round(f["wall_s"])
+    head = (
+        f"{provenance(doc)}: {wall // 60} min {wall % 60} s wall, peak RSS "
+        f"{f['peak_rss_gb']:.1f} GB, GRPO step median {f['grpo_step_median_s']:.2f} s; "
+        f"the result file is [docs/results/local_run.json](docs/results/local_run.json)."
+    )
+    rows = [
+        "| stage | valid answers | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | mean reward |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    names = {"base": "base (untrained)", "sft": "SFT", "grpo": "GRPO"}
+    for stage in ("base", "sft", "grpo"):
+        s = f["stages"][stage]
+        l2, col = s["stp3"], s["stp3"]["collision_avg"]
+        rows.append(
+            f"| {names[stage]} | {s['valid_rate'] * 100:.0f} % | {_m(l2['l2_1s'])} | {_m(l2['l2_2s'])} "
+            f"| {_m(l2['l2_3s'])} | {_m(l2['l2_avg'])} "
+            f"| {'–' if col is None else format(col, '.2f') + ' %'} | {s['reward']['total']:.3f} |"
+        )
+    sft, grpo = f["stages"]["sft"]["reward"], f["stages"]["grpo"]["reward"]
+    paired = f["paired_grpo_minus_sft"]
+    tail = (
+        f"Paired over the {paired['n_both_valid']} scenes both answer validly, GRPO − SFT: "
+        f"{_pm(paired['reward'])} (s.e.) in reward, {_pm(paired['l2_mean_per_sample_m'])} m in "
+        f"per-sample mean L2; mean `r_acc` {sft['r_acc']:.3f} → {grpo['r_acc']:.3f}, mean "
+        f"position penalty {sft['pos']:.2f} → {grpo['pos']:.2f}."
+    )
+    return "\n".join([head, "", *rows, "", tail]) + "\n"
+
+
+# NAME -> (result file relative to the repository, renderer)
+RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
+    "local_run": ("docs/results/local_run.json", local_run),
+    "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
+}
+
+
+def doc_files() -> list[Path]:
+    """The markdown files whose figure blocks are rendered."""
+    return sorted({p for pattern in DOCS for p in REPO.glob(pattern)})
+
+
+def render_text(text: str, where: str = "") -> str:
+    """``text`` with every figure block rendered again from its result file."""
+
+    def block(match: re.Match) -> str:
+        name = match.group(2)
+        if name not in RENDERERS:
+            raise KeyError(f"{where}: figure block {name!r} has no renderer ({', '.join(RENDERERS)})")
+        source, render = RENDERERS[name]
+        return match.group(1) + render(results.load(REPO / source)) + match.group(4)
+
+    return BLOCK.sub(block, text)
+
+
+def blocks(text: str) -> dict[str, str]:
+    """NAME -> the text between a block's markers."""
+    return {m.group(2): m.group(3) for m in BLOCK.finditer(text)}
+
+
+def stale() -> list[str]:
+    """The files whose blocks differ from what their result files render."""
+    return [
+        str(p.relative_to(REPO))
+        for p in doc_files()
+        if render_text(p.read_text(), str(p)) != p.read_text()
+    ]
+
+
+def render_all() -> list[str]:
+    """Rewrite every stale file; returns their names."""
+    changed = stale()
+    for name in changed:
+        path = REPO / name
+        path.write_text(render_text(path.read_text(), name))
+    return changed
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if stale")
+    args = parser.parse_args(argv)
+    if args.check:
+        bad = stale()
+        for name in bad:
+            print(f"{name}: a figure block differs from its result file", file=sys.stderr)
+        return 1 if bad else 0
+    changed = render_all()
+    print(f"rendered: {', '.join(changed) or 'nothing changed'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
