@@ -23,7 +23,8 @@ have the lengths of a trained model rather than a random one's.
   per-scene mean ``stp3`` L2 (the scenes both answer validly), with standard errors.
 
 Prints a table per part, then one JSON line with every figure (``speedup`` among
-them) as the last line.
+them) as the last line, and writes it to ``docs/results/bench_async.json``
+(``--result``; ``r2dist.results``: the command, commit, date and machine beside it).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from r2dist import results
 from r2dist.sweep.report import mean_se, paired, run_figures
 
 PHASES = ("step", "rollout", "rollout_wait", "reward", "ref", "update", "sync")
@@ -178,6 +180,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2, help="OMP_NUM_THREADS of the local runs")
     parser.add_argument("--ray-threads", type=int, default=1, help="OMP_NUM_THREADS of the Ray runs")
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_async"))
+    parser.add_argument("--result", type=Path, default=results.default_path("bench_async"),
+                        help="the result file to write (r2dist.results)")
     parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                         help="added to every run (e.g. a quick check: sft.steps=20)")
     args = parser.parse_args(argv)
@@ -201,6 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(json.dumps(record))
+    results.write(args.result, record)
     return 0
 
 

@@ -57,7 +57,9 @@ with a 95 % interval from a two-level bootstrap (runs, then pairs within runs).
 Peak memory: the process's peak RSS during each step (``VmHWM``, reset before the
 step via ``/proc/self/clear_refs``), beside its time. ``--profile-steps`` more
 r2dist steps then run under cProfile, untimed. The last line of output is a JSON
-object with ``r2dist_step_s``, ``trl_step_s``, ``ratio`` and ``ratio_ci95``.
+object with ``r2dist_step_s``, ``trl_step_s``, ``ratio`` and ``ratio_ci95``, also
+written to ``docs/results/bench_grpo.json`` (``--result``; ``r2dist.results``: the
+command, commit, date and machine beside it).
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ from types import SimpleNamespace
 import torch
 from transformers import TrainerCallback
 
+from r2dist import results
 from r2dist.config import Config
 from r2dist.data.io import Dataset, load_dataset
 from r2dist.data.prompts import build_prompt_text
@@ -166,6 +169,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
                    help="an extra r2dist config override, e.g. learner.backend=deepspeed")  # fmt: skip
     p.add_argument("--work-dir", type=Path, default=Path("outputs/bench_grpo"))
+    p.add_argument("--result", type=Path, default=results.default_path("bench_grpo"),
+                   help="the result file to write (r2dist.results)")
     args = p.parse_args(argv)
     for name in ("runs", "steps", "trial_steps", "prompts", "tokens", "threads"):
         if getattr(args, name) < 1:
@@ -808,6 +813,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_grpo: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, RecipeError) else 1
     print(json.dumps(result))
+    results.write(args.result, result)
     return 0
 
 

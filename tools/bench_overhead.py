@@ -10,7 +10,8 @@ own local cluster (``ray.address=local``); start-up is not in the step times.
 The runs alternate (local, ray, local, ray, ...) so that a load change on a
 shared machine hits both. Per runtime: the median over all its steps of
 ``timing_s/step`` and of each phase (metrics.jsonl), and the ratio ray / local.
-Prints a table, then one JSON line.
+Prints a table, then one JSON line, also written to ``docs/results/bench_overhead.json``
+(``--result``; ``r2dist.results``: the command, commit, date and machine beside it).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+from r2dist import results
 
 PHASES = ("step", "rollout", "reward", "ref", "update", "sync")
 
@@ -61,6 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=3, help="local + ray pairs, alternating")
     parser.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of both runs")
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_overhead"))
+    parser.add_argument("--result", type=Path, default=results.default_path("bench_overhead"),
+                        help="the result file to write (r2dist.results)")
     args = parser.parse_args(argv)
     if args.steps < 2 or args.rounds < 1 or args.threads < 1:
         print(
@@ -89,7 +94,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for p in PHASES:
         print(f"{p:>8} {local[p]:>8.3f} {ray[p]:>8.3f} {ray[p] / local[p]:>10.2f}")
     record = {"bench": "overhead", "steps": args.steps, "rounds": args.rounds}
-    print(json.dumps({**record, "local": local, "ray": ray, "ray_vs_local": ratio}))
+    figures = {**record, "local": local, "ray": ray, "ray_vs_local": ratio}
+    print(json.dumps(figures))
+    results.write(args.result, figures)
     return 0
 
 

@@ -7,7 +7,9 @@ Responses look like a trained policy's: a four-step reasoning block of about
 off-format answers (truncated, 5 waypoints, no tags, absurd values, text
 outside the frame). Both implementations score the same batches in the
 same run on one thread pinned to one core; the table is followed by one
-JSON line (the last line of output).
+JSON line (the last line of output), also written to
+``docs/results/bench_reward.json`` (``--result``; ``r2dist.results``: the command,
+commit, date and machine beside it).
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -28,6 +29,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from r2dist import results as result_files  # noqa: E402
 from r2dist.config import RewardConfig  # noqa: E402
 from r2dist.data.prompts import format_response, format_waypoints  # noqa: E402
 from r2dist.rewards import score_batch  # noqa: E402
@@ -170,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--result", type=Path, default=result_files.default_path("bench_reward"),
+                   help="the result file to write (r2dist.results)")
     args = p.parse_args(argv)
     if args.repeats < 1 or min(args.sizes) < 1:
         print("error: --repeats and --sizes must be >= 1", file=sys.stderr)
@@ -195,11 +199,10 @@ def main(argv: list[str] | None = None) -> int:
         "bench": "reward",
         "unit": "responses/s",
         "threads": 1,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
         "results": results,
     }
     print(json.dumps(summary))
+    result_files.write(args.result, summary)
     return 0
 
 

@@ -16,7 +16,8 @@ model size. Per size, in the same run:
   (the transport's ceiling: no packing, no headers).
 
 Each figure is the median over ``--reps`` of the slowest process's time.
-Prints a table, then one JSON line.
+Prints a table, then one JSON line, also written to ``docs/results/bench_sync.json``
+(``--result``; ``r2dist.results``: the command, commit, date and machine beside it).
 """
 
 from __future__ import annotations
@@ -30,8 +31,11 @@ import statistics
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
+
+from r2dist import results
 
 LAYERS = 24
 METHODS = ("bucketed", "per_tensor", "raw")
@@ -165,6 +169,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--procs", type=int, default=2, help="group size: 1 sender + receivers")
     parser.add_argument("--bucket-mb", type=float, default=64.0, help="as ray.sync_bucket_mb")
     parser.add_argument("--reps", type=int, default=3)
+    parser.add_argument("--result", type=Path, default=results.default_path("bench_sync"),
+                        help="the result file to write (r2dist.results)")
     args = parser.parse_args(argv)
     bad = [
         (name, value)
@@ -188,11 +194,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"median of {args.reps}, fp32 ({torch.get_num_threads()} torch threads here)"
     )
     print(table(rows))
-    print(
-        json.dumps(
-            {"bench": "sync", "procs": args.procs, "bucket_mb": args.bucket_mb, "rows": rows}
-        )
-    )
+    figures = {"bench": "sync", "procs": args.procs, "bucket_mb": args.bucket_mb, "rows": rows}
+    print(json.dumps(figures))
+    results.write(args.result, figures)
     return 0
 
 
