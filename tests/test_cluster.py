@@ -18,7 +18,7 @@ from r2dist.runtime.placement import layout
 
 CLUSTER = Path(__file__).resolve().parent.parent / "cluster"
 PYPROJECT = CLUSTER.parent / "pyproject.toml"
-RECIPES = ["grpo_7b", "grpo_7b_split"]
+RECIPES = ["sft_7b", "grpo_7b", "grpo_7b_split", "grpo_7b_async", "sft_3b", "grpo_3b"]
 
 
 def _load(name: str) -> dict:
