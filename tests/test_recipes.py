@@ -388,3 +388,14 @@ def test_cli_dry_run_prints_the_resolved_config_and_writes_nothing(
     assert load_config(str(saved)) == load_config(
         "smoke", [f"output_dir={out_dir}", "grpo.steps=3"]
     )
+
+
+def test_the_readme_lists_every_recipe_and_quotes_errors_as_printed():
+    readme = (Path(r2dist.__file__).resolve().parents[1] / "README.md").read_text()
+    listed = re.search(r"Recipes are YAML files in `recipes/` \(([^)]*)\)", " ".join(readme.split()))
+    names = {p.stem for p in (Path(r2dist.__file__).resolve().parents[1] / "recipes").glob("*.yaml")}
+    assert set(re.findall(r"`(\w+)`", listed.group(1))) == names
+    quoted = re.findall(r"^error: (.*in override '([^']*)'.*)$", readme, re.MULTILINE)
+    assert len(quoted) >= 2
+    for line, override in quoted:
+        assert _error("local", [override]) == line
