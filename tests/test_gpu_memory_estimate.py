@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -84,3 +85,12 @@ def test_docs_show_the_budget_tables_the_code_computes() -> None:
     docs = (ROOT / "docs" / "gpu.md").read_text()
     for recipe, title, shape in mb.DOCUMENTED:
         assert mb.markdown(title, mb.budget_for_config(load_config(recipe), shape)) in docs
+
+
+def test_the_gpu_install_line_is_pyprojects_dependencies_without_torch():
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    docs = (ROOT / "docs" / "gpu.md").read_text()
+    line = docs[docs.index('pip install "transformers') : docs.index("pip check")]
+    quoted = re.findall(r'"([^"]+)"', line)
+    assert quoted == [d for d in deps if not d.startswith("torch==")]
