@@ -6,7 +6,9 @@ import argparse
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
+from r2dist import results
 from r2dist.data.io import DatasetError, load_dataset
 from r2dist.data.synthetic import generate_dataset
 
@@ -20,6 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", type=int, default=112, help="square image side in pixels")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--result", type=Path, default=None,
+                   help="also write the throughput as a result file (r2dist.results), "
+                   "e.g. docs/results/synthetic_throughput.json")
     args = p.parse_args(argv)
     if args.n < 1:
         p.error("--n must be >= 1")
@@ -41,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for kind, n in sorted(counts.items()):
         print(f"  {kind:22s} {n}")
+    if args.result is not None:
+        figures = {"samples": len(ds), "image_size": args.image_size, "seconds": round(elapsed, 2),
+                   "samples_per_s": round(len(ds) / elapsed, 1), "scenarios": dict(sorted(counts.items()))}
+        results.write(args.result, figures)
     return 0
 
 
