@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # fault_matrix, when i
 import fault_matrix  # noqa: E402
 
 from r2dist import results  # noqa: E402
+from r2dist.sweep.report import markdown as sweep_table  # noqa: E402
 
 REPO = results.REPO
 DOCS = ("README.md", "docs/*.md", "cluster/README.md")
@@ -83,10 +84,43 @@ def local_run(doc: dict[str, Any]) -> str:
     return "\n".join([head, "", *rows, "", tail]) + "\n"
 
 
+def sweep(doc: dict[str, Any]) -> str:
+    """docs/ablations.md's table: the sweep report's own (``r2dist.sweep.report.markdown``)."""
+    return f"{provenance(doc)}.\n\n{sweep_table(doc['figures'])}"
+
+
+def sweep_summary(doc: dict[str, Any]) -> str:
+    """The README's short sweep table: L2 avg and the paired difference to the baseline."""
+    report = doc["figures"]
+    source = "[docs/results/paper_small.json](docs/results/paper_small.json)"
+    rows = [
+        f"{provenance(doc)}; the result file is {source}.",
+        "",
+        "| variant | L2 avg (m) | Δ L2 vs SFT + GRPO (± s.e.) | ours | paper L2 | agrees |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, v in report["variants"].items():
+        d = v["vs_baseline"]["l2_m"]
+        if name == report["baseline"]:
+            delta, ours = "baseline", ""
+        elif d["mean"] is None:
+            delta, ours = "no valid answers", ""
+        else:
+            delta = f"{d['mean']:+.3f} ± {d['se']:.3f}"
+            ours = ("↑" if d["mean"] > 0 else "↓") if v["significant"] else "≈"
+        paper = "–" if v["paper_l2"] is None else f"{v['paper_l2']:.2f}"
+        rows.append(
+            f"| {name} | {_m(v['figures']['l2_avg'])} | {delta} | {ours} | {paper} | {v['agrees'] or ''} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 # NAME -> (result file relative to the repository, renderer)
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
+    "sweep": ("docs/results/paper_small.json", sweep),
+    "sweep_summary": ("docs/results/paper_small.json", sweep_summary),
 }
 
 

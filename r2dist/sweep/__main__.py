@@ -1,17 +1,20 @@
-"""``python -m r2dist.sweep SWEEP.yaml [--out DIR] [--max-concurrent N] [--dry-run]``.
+"""``python -m r2dist.sweep SWEEP.yaml [--out DIR] [--max-concurrent N] [--dry-run] [--result PATH]``.
 
 Runs the sweep's shared stages, then its variants, as Ray Tune trials (on the
 cluster ``RAY_ADDRESS`` names, else a local one), then writes the report
 (``report.json``, ``report.md``, one plot per group) into the output directory.
 Run the same command again to resume: finished trials are kept, unfinished
 ones continue from their checkpoints. ``--dry-run`` resolves and checks every
-run's config and prints the runs; it writes nothing.
+run's config and prints the runs; it writes nothing. ``--result PATH`` also
+writes the report as a result file (``r2dist.results``), as
+``docs/results/paper_small.json`` is, with this invocation's wall time.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -25,6 +28,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-concurrent", type=int, default=None, help="trials at once (default: the sweep file's)")
     parser.add_argument("--cpus-per-trial", type=float, default=None, help="default: the sweep file's")
     parser.add_argument("--dry-run", action="store_true")
+    parser.add_argument("--result", type=Path, default=None,
+                        help="also write the report as a result file (r2dist.results)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
         name = load_sweep(args.sweep, ".").name
@@ -47,12 +52,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     from r2dist.sweep.runner import SweepRunError, run_sweep
 
     out.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
     try:
         run_sweep(sweep, out, concurrent, cpus)
     except SweepRunError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     report = write_report(sweep, out)
+    if args.result is not None:
+        from r2dist import results
+
+        figures = {k: v for k, v in report.items() if k != "plots"}
+        results.write(args.result, {**figures, "wall_s": round(time.monotonic() - start, 1)})
     print((out / "report.md").read_text())
     print(f"report: {out / 'report.md'} ({len(report['variants'])} variants, plots: {len(report['plots'])})")
     return 0
