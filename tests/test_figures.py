@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -70,3 +71,13 @@ def test_a_result_file_records_how_it_was_made(tmp_path):
     path.write_text(json.dumps({"figures": {}}))
     with pytest.raises(ValueError, match="missing command, commit, date, machine"):
         results.load(path)
+
+
+@pytest.mark.parametrize("path", DOCS, ids=[str(p.relative_to(rf.REPO)) for p in DOCS])
+def test_a_paired_difference_quoted_in_prose_is_one_of_the_files_blocks(path):
+    """``+0.128 ± 0.019`` outside a block must be a figure some block of the file renders."""
+    text = path.read_text()
+    rendered = " ".join(" ".join(rf.blocks(text).values()).replace("−", "-").split())
+    prose = " ".join(rf.BLOCK.sub("", text).replace("−", "-").split())
+    for figure in re.findall(r"[+-]?\d+\.\d+ ± \d+\.\d+", prose):
+        assert figure in rendered or figure.lstrip("+") in rendered, figure
