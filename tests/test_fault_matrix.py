@@ -76,6 +76,7 @@ def test_the_recorded_matrix_is_every_cell_as_expected():
     cells = results.load(fm.RESULTS)["figures"]["cells"]
     assert [c["name"] for c in cells] == [c.name for c in fm.CELLS]  # the whole matrix
     assert all(c["fired"] and c["outcome"] == c["expect"] for c in cells)
+    assert fm.figures(cells) == results.load(fm.RESULTS)["figures"]  # what main() writes
 
 
 def test_a_task_that_raised_is_not_its_actors_death():
