@@ -17,6 +17,7 @@ engine is shut down on purpose.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
@@ -73,10 +74,8 @@ class EngineWatchdog:
         """Kill what is left of the engine, say why in one line, and exit at once: the
         thread blocked in vLLM cannot be woken, and no cleanup of a dead engine helps."""
         for proc in psutil.Process().children(recursive=True):
-            try:
+            with contextlib.suppress(psutil.NoSuchProcess):
                 proc.kill()
-            except psutil.NoSuchProcess:
-                pass
         message = (
             f"{self.what} (pid {dead.pid}) died; this process (pid {os.getpid()}) exits with "
             f"code {EXIT_CODE} so that Ray restarts it with a new engine (runtime=local: the run "

@@ -30,8 +30,8 @@ from typing import Any
 
 import torch
 
-from r2dist.config import Config
 from r2dist import faults
+from r2dist.config import Config
 from r2dist.models.processor import EncodedPrompt, VisionTextProcessor
 from r2dist.rollout.base import Generation, SamplingParams
 from r2dist.rollout.engine_watchdog import EngineWatchdog, child_pids, started_processes
