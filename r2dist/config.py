@@ -138,6 +138,10 @@ class SFTConfig:
     min_lr_ratio: float = 0.1
     warmup_steps: int = 0
     schedule: str = "cosine"  # cosine | constant | linear
+    # Steps the schedule decays over (0 = steps); later steps stay at the floor. A run
+    # resumed from another run's checkpoint with more steps keeps that run's schedule
+    # (its lr at the end) when this is that run's length.
+    schedule_steps: int = 0
     weight_decay: float = 0.0  # AdamW; never on biases and norm weights
     max_grad_norm: float = 1.0  # 0 = no clipping
 

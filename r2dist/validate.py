@@ -128,6 +128,7 @@ RANGES: dict[str, Range] = {
         }.items()
     },
     "sft.batch_size": at_least(1),
+    "sft.schedule_steps": at_least(0),  # 0: the schedule spans sft.steps
     "grpo.prompts_per_step": at_least(1),
     "grpo.log_samples_every": at_least(0),
     "learner.num_ranks": at_least(1),

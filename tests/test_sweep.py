@@ -4,6 +4,7 @@ sweep on Ray Tune (smoke recipe) that is killed, resumed and reported."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -45,6 +46,9 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
         ("recipe: local\nbaseline: b\nvariants: {b: {}}", "missing key 'name'"),
         ("name: a\nrecipe: local\nbaseline: b\nmax_concurrent: 0\nvariants: {b: {}}", "max_concurrent must be"),
         ("name: a\nrecipe: local\nbaseline: b\ncpus_per_trial: two\nvariants: {b: {}}", "cpus_per_trial must"),
+        ("name: a\nrecipe: local\nbaseline: b\nshared: {s: {}}\nvariants: {b: {from: s, continue: s}}",
+         "from and continue exclude each other"),
+        ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {continue: nope}}", "continue 'nope' is not a shared"),
     ],
 )
 def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
@@ -179,3 +183,54 @@ def test_a_direction_counts_only_beyond_two_standard_errors():
     assert not significant({"mean": 0.019, "se": 0.01, "n": 9})
     assert not significant({"mean": 0.5, "se": None, "n": 1})
     assert not significant({"mean": None, "se": None, "n": 0})
+
+
+def _checkpoint(run: Path, step: int) -> Path:
+    """A complete SFT checkpoint of ``run`` at ``step`` (its files as the trainer marks them)."""
+    from r2dist.train.checkpoint import COMPLETE, STATE_FILE
+
+    path = run / "checkpoints" / f"step_{step}"
+    path.mkdir(parents=True)
+    (path / STATE_FILE).write_text(json.dumps({"stage": "sft", "stage_step": step, "global_step": step}))
+    (path / COMPLETE).write_text("ok\n")
+    return path
+
+
+def test_a_restarted_continue_trial_resumes_the_run_it_began(tmp_path):
+    """A ``continue`` variant's trial passes resume=PATH each time Tune starts it; the second
+    time its directory already began from PATH: it continues (from PATH while it has no
+    checkpoint of its own, then from its newest), while another run's PATH is still refused."""
+    from r2dist.recipes import load_config
+    from r2dist.train.checkpoint import RunProgress
+    from r2dist.train.errors import RunError
+    from r2dist.train.start import plan
+
+    theirs, out = _checkpoint(tmp_path / "shared", 150), tmp_path / "trial"
+    cfg = load_config("smoke", ["stages=[sft]", "sft.steps=300", f"resume={theirs}", f"output_dir={out}"])
+    first = plan(cfg, out)
+    assert first.origin and first.checkpoint == theirs and first.skip == ("eval_base",)
+    out.mkdir()
+    RunProgress(out).start_from(theirs, None, first.skip)  # what the run records, then it is killed
+    again = plan(cfg, out)
+    assert again.checkpoint == theirs and not again.origin and again.state.stage_step == 150
+    own = _checkpoint(out, 200)
+    assert plan(cfg, out).checkpoint == own
+    other = _checkpoint(tmp_path / "other", 150)
+    with pytest.raises(RunError, match="already holds a run"):
+        plan(load_config("smoke", ["stages=[sft]", f"resume={other}", f"output_dir={out}"]), out)
+
+
+def test_schedule_steps_keeps_a_continued_runs_lr_at_its_schedules_end():
+    """sft.steps 1200 with sft.schedule_steps 600: the cosine decays over 600 steps, so at
+    step 600 and after the factor is the floor: 0.1 + 0.9 x 0.5 x (1 + cos pi) = 0.1."""
+    from r2dist.recipes import load_config
+    from r2dist.workers.learner import stage_optim_spec
+    from r2dist.workers.train_engine import lr_factor
+
+    spec = stage_optim_spec(load_config("local", ["sft.steps=1200", "sft.schedule_steps=600"]), "sft")
+    assert spec.total_steps == 600
+    assert lr_factor(spec, 600) == lr_factor(spec, 1199) == pytest.approx(0.1)
+    assert lr_factor(spec, 310) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 290 / 580)))
+    assert stage_optim_spec(load_config("local", ["sft.steps=1200"]), "sft").total_steps == 1200
+    with pytest.raises(ValueError, match="sft.schedule_steps"):
+        load_config("local", ["sft.schedule_steps=-1"])

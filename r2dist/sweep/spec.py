@@ -14,10 +14,15 @@
       grpo_from_base: {overrides: [stages=[grpo]]}
       sft_grpo: {from: sft}            # stages=[grpo] from the shared run's SFT model
       no_pos: {from: sft, overrides: [reward.weights.pos=0], group: rewards, paper_l2: 0.53}
+      sft_more: {continue: sft, overrides: [sft.steps=1600, sft.schedule_steps=600]}
 
 A variant with ``from`` starts GRPO from that shared run's exported SFT model
 (its KL reference too); its own overrides come last, so ``stages=[sft]`` there
-continues SFT instead. Every run of a seed uses the same held-out scenes, the
+trains SFT again from that model with a fresh optimizer and schedule. A variant
+with ``continue`` instead resumes the shared run's last checkpoint
+(``resume=PATH``): the same stage from its step, with its optimizer state and
+schedule position, so its overrides give the new length (``sft.steps``) and,
+to keep the old schedule's end rather than stretch it, ``sft.schedule_steps``. Every run of a seed uses the same held-out scenes, the
 recipe's evaluation split. ``group`` and ``paper_l2`` are for the report only.
 """
 
@@ -32,13 +37,15 @@ import yaml
 
 from r2dist.config import Config
 from r2dist.recipes import load_config
+from r2dist.train.start import stage_steps, step_offsets
 
 SPEC_KEYS = {
     "name", "recipe", "overrides", "seeds", "baseline", "shared", "variants", "paper",
     "max_concurrent", "cpus_per_trial",
 }  # fmt: skip
 SHARED_KEYS = {"recipe", "overrides"}
-VARIANT_KEYS = {"recipe", "overrides", "from", "shared", "group", "paper_l2"}
+VARIANT_KEYS = {"recipe", "overrides", "from", "continue", "shared", "group", "paper_l2"}
+STARTS = ("from", "continue", "shared")  # at most one: where a variant's run begins
 
 
 class SweepError(ValueError):
@@ -67,6 +74,7 @@ class Variant:
     group: str
     paper_l2: float | None
     shared: str | None  # reported from this shared run (it trains nothing of its own)
+    start: str | None = None  # the shared run this variant's run starts from (from/continue)
 
 
 @dataclass
@@ -81,6 +89,10 @@ class Sweep:
     paper: dict[str, Any] = field(default_factory=dict)  # the paper's baseline figures
     max_concurrent: int = 1  # what the sweep was sized for on its machine
     cpus_per_trial: float = 2.0
+
+    def shared_run(self, name: str, seed: int) -> Run:
+        """The shared stage ``name``'s run at ``seed``."""
+        return next(r for r in self.shared_runs if r.name == name and r.seed == seed)
 
     def run_of(self, variant: str, seed: int) -> Run:
         """The run whose last evaluation stands for ``variant`` at ``seed``."""
@@ -136,25 +148,40 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
     for name, entry in raw["variants"].items():
         where = f"{path}: variants.{name}"
         entry = _entry(entry, VARIANT_KEYS, where)
-        for ref in ("from", "shared"):
-            if ref in entry and entry[ref] not in shared:
+        starts = [ref for ref in STARTS if ref in entry]
+        if len(starts) > 1:
+            raise SweepError(f"{where}: {' and '.join(starts)} exclude each other")
+        for ref in starts:
+            if entry[ref] not in shared:
                 raise SweepError(f"{where}: {ref} '{entry[ref]}' is not a shared stage ({sorted(shared)})")
         paper_l2 = entry.get("paper_l2")
-        sweep.variants[name] = Variant(name, str(entry.get("group", "")), paper_l2, entry.get("shared"))
+        origin = entry.get("from", entry.get("continue"))
+        sweep.variants[name] = Variant(name, str(entry.get("group", "")), paper_l2, entry.get("shared"), origin)
         if "shared" in entry:
             continue
-        start = []
-        if "from" in entry:
-            model = out / "shared" / entry["from"] / "seed{seed}" / "models" / "sft"
-            start = ["stages=[grpo]", f"model.name_or_path={model}"]
         for seed in seeds:
-            own = [s.format(seed=seed) for s in start] + _overrides(entry.get("overrides", []), where)
+            start = _start(sweep, entry, seed)
+            own = start + _overrides(entry.get("overrides", []), where)
             sweep.variant_runs.append(
                 _run("variant", name, seed, entry.get("recipe", raw["recipe"]), common, own, out)
             )
     if sweep.baseline not in sweep.variants:
         raise SweepError(f"{path}: baseline '{sweep.baseline}' is not a variant ({sorted(sweep.variants)})")
     return sweep
+
+
+def _start(sweep: Sweep, entry: Mapping, seed: int) -> list[str]:
+    """The overrides that start a variant's run where its ``from``/``continue`` says."""
+    if "from" in entry:
+        model = Path(sweep.shared_run(entry["from"], seed).output_dir) / "models" / "sft"
+        return ["stages=[grpo]", f"model.name_or_path={model}"]
+    if "continue" in entry:
+        source = sweep.shared_run(entry["continue"], seed)
+        cfg = sweep.config(source)
+        stage, step = cfg.stages[-1], step_offsets(cfg, None)[cfg.stages[-1]] + stage_steps(cfg, cfg.stages[-1])
+        checkpoint = Path(source.output_dir) / "checkpoints" / f"step_{step}"
+        return [f"stages=[{stage}]", f"resume={checkpoint}"]
+    return []
 
 
 def _run(kind: str, name: str, seed: int, recipe: str, common: list[str], own: list[str], out: Path) -> Run:

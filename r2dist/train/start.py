@@ -7,8 +7,9 @@ yet, that one). ``resume=PATH`` continues the stage and step of the checkpoint
 at PATH: from this directory's own run it goes back there (later phases and
 checkpoints are redone); from another run it needs a fresh output directory,
 skips the phases before the checkpoint and keeps the KL reference that run
-used. Whatever cannot be honoured stops the run with one line saying what is
-missing.
+used; given again to a directory whose run began from that checkpoint, it
+continues that run as ``resume=auto`` does. Whatever cannot be honoured stops
+the run with one line saying what is missing.
 """
 
 from __future__ import annotations
@@ -106,6 +107,8 @@ def _from_path(cfg: Config, out: Path, progress: RunProgress, path: Path) -> Sta
     if _same_dir(run, out):
         reference = (progress.origin or {}).get("reference")
         return Start(path, state, reference, redo=tuple(order[first:]), steps=steps)
+    if _began_from(progress, path):
+        return _continue(cfg, out, progress)  # this run was started so and was interrupted
     if progress.state["done"]:
         raise RunError(
             f"resume={path}: output_dir {out} already holds a run; continuing another run's "
@@ -115,6 +118,13 @@ def _from_path(cfg: Config, out: Path, progress: RunProgress, path: Path) -> Sta
         run_reference(run, path) if state.stage == "grpo" and cfg.algorithm.kl_coef > 0 else None
     )
     return Start(path, state, reference, skip=tuple(order[:first]), origin=True, steps=steps)
+
+
+def _began_from(progress: RunProgress, path: Path) -> bool:
+    """Whether the run in this directory began from the checkpoint at ``path``: then the
+    same ``resume=PATH`` again (a sweep trial started anew) continues it, as auto does."""
+    origin = progress.origin
+    return bool(origin) and _same_dir(Path(str(origin["checkpoint"])), path)
 
 
 def _read(path: Path) -> TrainerState:

@@ -96,7 +96,8 @@ def stage_optim_spec(cfg: Config, stage: str) -> OptimSpec:
     if stage == "sft":
         s = cfg.sft
         micro = math.ceil(s.batch_size / s.micro_batch_size)
-        return OptimSpec(s.lr, s.weight_decay, s.max_grad_norm, s.schedule, s.warmup_steps, s.min_lr_ratio, s.steps, micro)
+        total = s.schedule_steps or s.steps
+        return OptimSpec(s.lr, s.weight_decay, s.max_grad_norm, s.schedule, s.warmup_steps, s.min_lr_ratio, total, micro)
     g = cfg.grpo
     rows = g.prompts_per_step * cfg.rollout.group_size
     micro = math.ceil(rows / g.micro_batch_size)
