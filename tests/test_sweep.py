@@ -146,17 +146,22 @@ def test_the_report_table_shows_the_seed_spread_with_several_seeds():
     from r2dist.sweep.report import markdown
 
     figures = {k: 0.5 for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg", "reward")}
-    stat = {"mean": 0.0, "se": 0.01, "n": 10}
+    stat = {"mean": 0.0, "se": 0.01, "n": 10, "ci": [-0.02, 0.02], "p_holm": 1.0, "robust": False,
+            "per_seed": [{"mean": 0.01, "se": 0.02}, {"mean": -0.01, "se": 0.02}]}  # fmt: skip
     variant = {
-        "group": "g", "paper_l2": None, "paper_direction": None, "agrees": None,
+        "group": "g", "paper_l2": None, "paper_direction": None, "agrees": None, "significant": False,
         "figures": {**figures, "l2_avg_seed_std": 0.123, "train_steps": 100, "train_s": 300.0},
-        "vs_baseline": {"reward": stat, "l2_m": stat},
+        "vs_baseline": {"reward": stat, "l2_m": stat, "collision_pct": stat},
+        "per_seed": [],
     }  # fmt: skip
-    one = markdown({"seeds": [0], "baseline": "b", "variants": {"b": variant}})
-    two = markdown({"seeds": [0, 1], "baseline": "b", "variants": {"b": variant}})
-    assert "seed s.d." not in one and "| 0.123 |" not in one
-    assert "L2 avg seed s.d." in two and "| 0.500 | 0.123 |" in two
-    assert all(line.count("|") == two.splitlines()[0].count("|") for line in two.splitlines())
+    report = {"baseline": "b", "alpha": 0.05, "comparisons": 1, "paired_on": {"waypoint_weights": [1 / 6] * 6}}
+    one = markdown({**report, "seeds": [0], "variants": {"b": variant}})
+    two = markdown({**report, "seeds": [0, 1], "variants": {"b": variant, "v": variant}})
+    assert "seed s.d." not in one and "| 0.123 |" not in one and "One seed only" in one
+    assert "L2 avg seed s.d." in two and "| 0.500 | 0.123 |" in two and "2 seeds" in two
+    assert "| +0.010 ± 0.020 / -0.010 ± 0.020 | no |" in two  # v's per-seed figures, not robust
+    table = [line for line in two.splitlines() if line.startswith("|")][:4]
+    assert all(line.count("|") == table[0].count("|") for line in table)
 
 
 def test_every_variant_is_scored_with_the_baselines_reward():
@@ -175,14 +180,12 @@ def test_every_variant_is_scored_with_the_baselines_reward():
     assert rows["a"]["total"] == pytest.approx(1.0 + 1.0 / (1.0 + 2.0))
 
 
-def test_a_direction_counts_only_beyond_two_standard_errors():
+def test_a_direction_counts_only_below_the_level_after_holm():
     from r2dist.sweep.report import significant
 
-    assert significant({"mean": 0.03, "se": 0.01, "n": 9})
-    assert significant({"mean": -0.03, "se": 0.01, "n": 9})
-    assert not significant({"mean": 0.019, "se": 0.01, "n": 9})
-    assert not significant({"mean": 0.5, "se": None, "n": 1})
-    assert not significant({"mean": None, "se": None, "n": 0})
+    assert significant({"mean": 0.03, "se": 0.01, "p": 0.003, "p_holm": 0.049})
+    assert not significant({"mean": 0.03, "se": 0.01, "p": 0.003, "p_holm": 0.05})
+    assert not significant({"mean": 0.5, "se": None, "p": None, "p_holm": None})
 
 
 def _checkpoint(run: Path, step: int) -> Path:
