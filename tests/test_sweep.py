@@ -36,6 +36,25 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
     assert no_pos.model.name_or_path == "/tmp/x/shared/sft/seed0/models/sft"
 
 
+def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
+    """Each arm starts from the same seed's sft_2000: GRPO from its export, sft_more from
+    its last checkpoint with the schedule kept (2000 steps, lr at its floor after)."""
+    path = REPO / "recipes" / "sweeps" / "rl_vs_sft.yaml"
+    assert main([str(path), "--dry-run", "--out", "/tmp/x"]) == 0
+    assert "21 runs; baseline sft_2000" in capsys.readouterr().out
+    sweep = load_sweep(path, "/tmp/x")
+    configs = sweep.configs()
+    assert sweep.seeds == [0, 1, 2] and all(c.learner.prefix_sharing for c in configs.values())
+    plateau = "/tmp/x/shared/sft_2000/seed2"
+    more, restart = configs["variant/sft_more/seed2"], configs["variant/sft_restart/seed2"]
+    assert more.resume == f"{plateau}/checkpoints/step_2000" and more.stages == ["sft"]
+    assert (more.sft.steps, more.sft.schedule_steps, more.sft.lr) == (2600, 2000, restart.sft.lr)
+    assert restart.model.name_or_path == f"{plateau}/models/sft" and restart.stages == ["sft"]
+    assert (restart.resume, restart.sft.steps, restart.sft.schedule_steps) == ("auto", 600, 0)
+    assert configs["variant/grpo_lr6e-5/seed2"].grpo.lr == 6e-5
+    assert configs["variant/grpo/seed2"].model.name_or_path == f"{plateau}/models/sft"
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
