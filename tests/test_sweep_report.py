@@ -67,6 +67,7 @@ def test_within_one_seed_the_standard_error_is_over_the_paired_scenes():
     assert 0.01 < s["p"] < 0.05
     assert stats.within_seed([0.5]) == {"mean": 0.5, "se": None, "n": 1, "df": 0, "ci": None, "p": None}
     assert stats.within_seed([0.0, 0.0])["p"] == 1.0  # a run paired with itself
+    assert stats.within_seed([]) == {"mean": None, "se": None, "n": 0, "df": 0, "ci": None, "p": None}
 
 
 def test_over_seeds_the_unit_is_the_seed_not_the_pooled_scenes():
@@ -137,7 +138,7 @@ def write_run(run_dir: Path, stage: str, l2: dict[str, float], collide: tuple[bo
     lines = [{"step": s, loss: 2 - 0.01 * s, "timing_s/step": step_s} for s in range(1, steps + 1)]
     lines.insert(9, {"step": 10, loss: 99.0, "timing_s/step": 50.0})  # lost to a kill, re-run
     for step, value in (evals or {steps: mean}).items():
-        lines.append({"step": step, "eval/stp3/l2_avg": value})
+        lines.append({"step": step, "eval/valid_rate": 1.0, "eval/stp3/l2_avg": value})
     (run_dir / "metrics.jsonl").write_text("\n".join(map(json.dumps, lines)))
 
 
@@ -215,12 +216,23 @@ def test_every_run_carries_its_convergence(fabricated):
     run = convergence(Path(sweep.run_of("grpo", 0).output_dir), "grpo")
     assert run["train_loss"] == {"key": "actor/pg_loss", "mean": pytest.approx(0.995),
                                  "slope_per_step": pytest.approx(-0.01), "n": 100}  # fmt: skip
-    assert run["evals"] == [{"step": 50, "train_s": 25.0, "l2_avg": 0.3}, {"step": 150, "train_s": 75.0, "l2_avg": 0.0}]
+    assert run["evals"] == [{"step": 50, "train_s": 25.0, "l2_avg": 0.3, "valid_rate": 1.0},
+                            {"step": 150, "train_s": 75.0, "l2_avg": 0.0, "valid_rate": 1.0}]  # fmt: skip
     report = write_report(sweep, out)
     more = report["variants"]["more"]["per_seed"][0]
     assert more["start_point"]["train_s"] == 75.0 and more["start_point"]["l2_avg"] == 0.5
     assert "| more | 0 | sft | 0.995 | -1.00e-02 |" in (out / "report.md").read_text()
     assert (out / "convergence_stages.png").stat().st_size > 0
+
+
+def test_an_evaluation_without_valid_answers_is_listed_without_l2(tmp_path):
+    """The trainer logs no L2 for an evaluation with no valid answer, only its valid rate."""
+    rows = [{"step": 1, "timing_s/step": 2.0}, {"step": 1, "eval/valid_rate": 0.0},
+            {"step": 2, "timing_s/step": 2.0, "eval/valid_rate": 0.5, "eval/stp3/l2_avg": 0.7}]  # fmt: skip
+    (tmp_path / "metrics.jsonl").write_text("\n".join(map(json.dumps, rows)))
+    evals = convergence(tmp_path, "sft")["evals"]
+    assert evals == [{"step": 1, "train_s": 2.0, "l2_avg": None, "valid_rate": 0.0},
+                     {"step": 2, "train_s": 4.0, "l2_avg": 0.7, "valid_rate": 0.5}]  # fmt: skip
 
 
 def test_plot_curves_draws_one_line_per_seed(tmp_path):

@@ -38,7 +38,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from r2dist.sweep.report import mean_se, paired, run_figures
+from r2dist.sweep.report import paired, run_figures
+from r2dist.sweep.stats import mean_se
 
 PHASES = ("step", "rollout", "rollout_wait", "reward", "ref", "update", "sync")
 QUIET = ["logging.wandb=false", "logging.progress=false", "resume=none"]
@@ -127,13 +128,13 @@ def learning(out: Path, model: Path, threads: int) -> dict:
         launch(grpo_args(run, model, k), threads)
         runs[k] = run_figures(run)
     try:
-        reward, l2 = paired(runs[1][1], runs[0][1])
+        diffs = paired(runs[1][1], runs[0][1], str(out / "learning_k1"))
     except ValueError as exc:
         raise RuntimeError(str(exc)) from None
     return {
-        "scenes": len(reward), "both_valid": len(l2),
+        "scenes": len(diffs["reward"]), "both_valid": len(diffs["l2_avg"]),
         "k0": stage_figures(runs[0][0]), "k1": stage_figures(runs[1][0]),
-        "reward_diff": mean_se(reward), "l2_diff_m": mean_se(l2),
+        "reward_diff": mean_se(diffs["reward"]), "l2_diff_m": mean_se(diffs["l2_avg"]),
     }  # fmt: skip
 
 
@@ -165,7 +166,7 @@ def print_learning(s: dict) -> None:
     r, l2 = s["reward_diff"], s["l2_diff_m"]
     print(
         f"  k1 - k0: reward {shown(r['mean'], '+.3f')} +- {shown(r['se'])}, "
-        f"L2 {shown(l2['mean'], '+.3f')} +- {shown(l2['se'])} m (s.e.)"
+        f"stp3 L2 avg {shown(l2['mean'], '+.3f')} +- {shown(l2['se'])} m (s.e., paired per scene)"
     )
 
 

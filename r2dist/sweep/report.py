@@ -47,6 +47,7 @@ FIGURES = ("l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg")
 HORIZON_FIGURES = ("l2_1s", "l2_2s", "l2_3s")
 STEP_TIME = timing("step")
 EVAL_L2 = keys.eval_key(PROTOCOL, "l2_avg")
+EVAL_VALID = "eval/valid_rate"  # in every evaluation's record (its L2 only with valid answers)
 TAIL_STEPS = 100  # the training-loss window a report shows
 STAGE_LOSS = {"sft": keys.SFT_LOSS, "grpo": keys.ACTOR_PG_LOSS}
 ROW_KEYS = ("id", "valid", "total", "l2", "collision")
@@ -175,13 +176,14 @@ def convergence(run_dir: Path, stage: str) -> dict[str, Any]:
     return out
 
 
-def held_out_curve(steps: Mapping[int, dict]) -> list[dict[str, float]]:
-    """Held-out stp3 L2 avg at each logged evaluation, with the step seconds up to it."""
+def held_out_curve(steps: Mapping[int, dict]) -> list[dict[str, float | None]]:
+    """Held-out stp3 L2 avg (None: no valid answer) and valid rate at each logged
+    evaluation, with the step seconds up to it."""
     curve, seconds = [], 0.0
     for step, row in steps.items():
         seconds += row.get(STEP_TIME, 0.0)
-        if row.get(EVAL_L2) is not None:
-            curve.append({"step": step, "train_s": seconds, "l2_avg": row[EVAL_L2]})
+        if EVAL_VALID in row:
+            curve.append({"step": step, "train_s": seconds, "l2_avg": row.get(EVAL_L2), "valid_rate": row[EVAL_VALID]})
     return curve
 
 
@@ -386,7 +388,7 @@ def convergence_table(report: dict[str, Any]) -> str:
     lines = [
         f"Convergence of each run: training loss over its last {TAIL_STEPS} steps (mean, "
         "slope per step), GRPO's sampled reward likewise, and the held-out stp3 L2 avg at "
-        "each evaluation it logged (step: m).\n",
+        "each evaluation it logged (step: m; – where no answer was valid).\n",
         "| variant | seed | stage | loss mean | loss slope / step | reward mean | reward slope / step | held-out L2 avg |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -394,7 +396,7 @@ def convergence_table(report: dict[str, Any]) -> str:
         for run in v["per_seed"]:
             c = run["convergence"]
             loss, reward = c["train_loss"], c.get("train_reward", {})
-            evals = "; ".join(f"{e['step']}: {e['l2_avg']:.3f}" for e in c["evals"]) or "–"
+            evals = "; ".join(f"{e['step']}: {_num(e['l2_avg'])}" for e in c["evals"]) or "–"
             lines.append(
                 f"| {name} | {run['seed']} | {c['stage']} | {_num(loss['mean'])} | "
                 f"{_num(loss['slope_per_step'], '.2e')} | {_num(reward.get('mean'))} | "

@@ -50,7 +50,7 @@ def t_test(mean: float | None, se: float | None, df: int) -> Summary:
 def within_seed(diffs: Sequence[float]) -> Summary:
     """One seed's per-scene paired differences: mean, s.e. over scenes, t test (n - 1 dof)."""
     out = mean_se(diffs)
-    return {**out, **t_test(out["mean"], out["se"], out["n"] - 1)}
+    return {**out, **t_test(out["mean"], out["se"], max(out["n"] - 1, 0))}
 
 
 def robust(per_seed: Sequence[Summary]) -> bool:
