@@ -53,6 +53,8 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     assert (restart.resume, restart.sft.steps, restart.sft.schedule_steps) == ("auto", 600, 0)
     assert configs["variant/grpo_lr6e-5/seed2"].grpo.lr == 6e-5
     assert configs["variant/grpo/seed2"].model.name_or_path == f"{plateau}/models/sft"
+    assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5"}
+    assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart"}
 
 
 @pytest.mark.parametrize(
@@ -68,6 +70,7 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
         ("name: a\nrecipe: local\nbaseline: b\nshared: {s: {}}\nvariants: {b: {from: s, continue: s}}",
          "from and continue exclude each other"),
         ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {continue: nope}}", "continue 'nope' is not a shared"),
+        ("name: a\nrecipe: local\nbaseline: b\ncontrasts: {v: [b, c]}\nvariants: {b: {}}", "contrasts.v: two variants"),
     ],
 )
 def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
@@ -173,7 +176,8 @@ def test_the_report_table_shows_the_seed_spread_with_several_seeds():
         "vs_baseline": {"reward": stat, "l2_m": stat, "collision_pct": stat},
         "per_seed": [],
     }  # fmt: skip
-    report = {"baseline": "b", "alpha": 0.05, "comparisons": 1, "paired_on": {"waypoint_weights": [1 / 6] * 6}}
+    report = {"baseline": "b", "alpha": 0.05, "comparisons": 1, "contrasts": {},
+              "paired_on": {"waypoint_weights": [1 / 6] * 6}}  # fmt: skip
     one = markdown({**report, "seeds": [0], "variants": {"b": variant}})
     two = markdown({**report, "seeds": [0, 1], "variants": {"b": variant, "v": variant}})
     assert "seed s.d." not in one and "| 0.123 |" not in one and "One seed only" in one

@@ -208,6 +208,25 @@ def test_a_report_of_three_seeds_pairs_per_seed_and_corrects_for_its_comparisons
     assert len({line.count("|") for line in table[: 1 + len(report["variants"])]}) == 1
 
 
+def test_a_contrast_pairs_two_variants_and_joins_the_family(fabricated, tmp_path):
+    """more - sft_only per seed: (0.15 - 0.5, 0.25 - 0.5) and so on, means -0.3, -0.2, -0.1
+    (s.e. 0.05, 0.1, 0.4 as before): mean -0.2, s.e. 0.1 / sqrt 3, t = 3.464 with 2 dof,
+    between the table's 2.920 and 4.303, so 0.05 < p < 0.10. Three comparisons now: Holm
+    gives sft_only 0 x 3, more 2 p_more and the contrast max(2 p_more, p_contrast)."""
+    sweep, out = fabricated
+    (tmp_path / "c.yaml").write_text(SWEEP + "contrasts: {verdict: [more, sft_only]}\n")
+    sweep = load_sweep(tmp_path / "c.yaml", out)
+    report = build_report(sweep, out)
+    c, more = report["contrasts"]["verdict"]["l2_m"], report["variants"]["more"]["vs_baseline"]["l2_m"]
+    assert [s["mean"] for s in c["per_seed"]] == pytest.approx([-0.3, -0.2, -0.1])
+    assert (c["mean"], c["se"]) == (pytest.approx(-0.2), pytest.approx(0.1 / math.sqrt(3)))
+    assert 0.05 < c["p"] < 0.10 and report["comparisons"] == 3
+    assert more["p_holm"] == pytest.approx(2 * more["p"])
+    assert c["p_holm"] == pytest.approx(max(2 * more["p"], c["p"]))
+    assert not report["contrasts"]["verdict"]["significant"]
+    assert "| verdict | more | sft_only | -0.200 ± 0.058 |" in markdown(report)
+
+
 def test_every_run_carries_its_convergence(fabricated):
     """Loss 2 - 0.01 s logged at steps 1..150 (step 10 twice, the later record kept): the
     last 100 steps are 51..150, mean 2 - 0.01 x 100.5 = 0.995, slope -0.01. Held-out L2 at

@@ -170,7 +170,8 @@ def convergence(run_dir: Path, stage: str) -> dict[str, Any]:
         tracked["train_reward"] = keys.reward_mean("total")
     for name, key in tracked.items():
         logged = [(s, r[key]) for s, r in steps.items() if key and key in r]
-        tail = [(s, v) for s, v in logged if logged and s > logged[-1][0] - TAIL_STEPS]
+        last = logged[-1][0] if logged else 0
+        tail = [(s, v) for s, v in logged if s > last - TAIL_STEPS]
         out[name] = {"key": key, **stats.trend([s for s, _ in tail], [v for _, v in tail])}
     out["evals"] = held_out_curve(steps)
     return out
@@ -235,6 +236,7 @@ def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
     report["variants"] = {
         name: _variant(sweep, name, base_rows, yardstick) for name in sweep.variants
     }
+    report["contrasts"] = {name: _contrast(sweep, a, b) for name, (a, b) in sweep.contrasts.items()}
     report["runs"] = sorted({r["run_dir"] for v in report["variants"].values() for r in v["per_seed"]})
     _agreement(report, sweep)
     return report
@@ -269,6 +271,17 @@ def _variant(sweep: Sweep, name: str, base_rows: dict[int, dict], yardstick: Rew
     }
 
 
+def _contrast(sweep: Sweep, a: str, b: str) -> dict[str, Any]:
+    """Variant ``a``'s per-scene stp3 L2 avg minus ``b``'s, paired within each seed, then
+    over seeds as a variant's difference to the baseline is."""
+    by_seed = []
+    for seed in sweep.seeds:
+        ours, theirs = (Path(sweep.run_of(n, seed).output_dir) for n in (a, b))
+        diffs = paired(run_figures(ours)[1], run_figures(theirs)[1], f"{ours} against {theirs}")
+        by_seed.append({"seed": seed, **stats.within_seed(diffs["l2_avg"])})
+    return {"a": a, "b": b, "l2_m": stats.across_seeds(by_seed)}
+
+
 def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key in (*FIGURES, "reward", "reward_own", "valid_rate", "train_steps", "train_s", "train_tokens"):
@@ -282,22 +295,23 @@ def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
 def _agreement(report: dict[str, Any], sweep: Sweep) -> None:
     """Whether each variant moves L2 the way the paper's table does (vs the same baseline).
 
-    The family is every variant's L2 difference to the baseline that has a p-value; each
-    is ``significant`` when its Holm-adjusted p is below ``ALPHA``. ``agrees`` is "yes"
-    or "no" only for a significant difference, and "n.s." otherwise.
+    The family is every L2 comparison with a p-value: each variant's difference to the
+    baseline and each contrast; each is ``significant`` when its Holm-adjusted p is below
+    ``ALPHA``. ``agrees`` is "yes" or "no" only for a significant difference, "n.s." else.
     """
     variants = report["variants"]
-    tested = {
-        n: v["vs_baseline"]["l2_m"]["p"]
-        for n, v in variants.items()
-        if n != sweep.baseline and v["vs_baseline"]["l2_m"]["p"] is not None
-    }
+    stats_of = {("variant", n): v["vs_baseline"]["l2_m"] for n, v in variants.items() if n != sweep.baseline}
+    stats_of.update({("contrast", n): c["l2_m"] for n, c in report["contrasts"].items()})
+    tested = {key: s["p"] for key, s in stats_of.items() if s["p"] is not None}
     adjusted = stats.holm(tested)
     report["comparisons"] = len(tested)
+    for key, stat in stats_of.items():
+        stat["p_holm"] = adjusted.get(key)
+    for contrast in report["contrasts"].values():
+        contrast["significant"] = significant(contrast["l2_m"])
     base = variants[sweep.baseline]["paper_l2"]
     for name, v in variants.items():
         stat = v["vs_baseline"]["l2_m"]
-        stat["p_holm"] = adjusted.get(name)
         v["significant"] = None if name == sweep.baseline else significant(stat)
         if name == sweep.baseline or base is None or v["paper_l2"] is None or stat["mean"] is None:
             v["paper_direction"] = v["agrees"] = None
@@ -361,7 +375,28 @@ def markdown(report: dict[str, Any]) -> str:
     lines = [header(report), head, "|" + "---|" * head.count(" |")]
     for name, v in report["variants"].items():
         lines.append("| " + " | ".join(_cells(report, name, v, several)) + " |")
-    return "\n".join(lines) + "\n\n" + convergence_table(report)
+    return "\n".join(lines) + "\n\n" + contrast_table(report) + convergence_table(report)
+
+
+def contrast_table(report: dict[str, Any]) -> str:
+    """The contrasts the sweep file names: a's stp3 L2 avg minus b's, paired per seed."""
+    if not report["contrasts"]:
+        return ""
+    lines = [
+        "Contrasts (a − b, paired on the same scenes and seed; ↓: a is better):\n",
+        "| contrast | a | b | Δ L2 m (± s.e.) | CI | p (Holm) | a vs b | per seed (± s.e.) | robust |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, c in report["contrasts"].items():
+        l2 = c["l2_m"]
+        call = "" if l2["mean"] is None else _arrow(l2["mean"]) if c["significant"] else "≈"
+        robust = "" if l2.get("robust") is None else "yes" if l2["robust"] else "no"
+        per_seed = " / ".join(_pm(s) for s in l2["per_seed"])
+        lines.append(
+            f"| {name} | {c['a']} | {c['b']} | {_pm(l2)} | {_ci(l2)} | {_num(l2.get('p_holm'), '.3g')} | "
+            f"{call} | {per_seed} | {robust} |"
+        )
+    return "\n".join(lines) + "\n\n"
 
 
 def _cells(report: dict[str, Any], name: str, v: dict, several: bool) -> list[str]:

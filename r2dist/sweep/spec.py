@@ -5,6 +5,7 @@
     overrides: [data.synthetic_eval=1000]   # added to every run
     seeds: [0]                         # every shared stage and variant runs once per seed
     baseline: sft_grpo                 # what the report pairs every variant with
+    contrasts: {rl_vs_sft: [sft_grpo, sft_only]}   # also paired directly: a minus b
     max_concurrent: 2                  # trials at once (default 1; --max-concurrent wins)
     cpus_per_trial: 1                  # CPUs each trial reserves (default 2; --cpus-per-trial wins)
     shared:                            # trained once per seed, reused by the variants
@@ -41,7 +42,7 @@ from r2dist.train.start import stage_steps, step_offsets
 
 SPEC_KEYS = {
     "name", "recipe", "overrides", "seeds", "baseline", "shared", "variants", "paper",
-    "max_concurrent", "cpus_per_trial",
+    "max_concurrent", "cpus_per_trial", "contrasts",
 }  # fmt: skip
 SHARED_KEYS = {"recipe", "overrides"}
 VARIANT_KEYS = {"recipe", "overrides", "from", "continue", "shared", "group", "paper_l2"}
@@ -89,6 +90,7 @@ class Sweep:
     paper: dict[str, Any] = field(default_factory=dict)  # the paper's baseline figures
     max_concurrent: int = 1  # what the sweep was sized for on its machine
     cpus_per_trial: float = 2.0
+    contrasts: dict[str, tuple[str, str]] = field(default_factory=dict)  # name: (a, b), a - b
 
     def shared_run(self, name: str, seed: int) -> Run:
         """The shared stage ``name``'s run at ``seed``."""
@@ -167,7 +169,20 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
             )
     if sweep.baseline not in sweep.variants:
         raise SweepError(f"{path}: baseline '{sweep.baseline}' is not a variant ({sorted(sweep.variants)})")
+    sweep.contrasts = _contrasts(raw.get("contrasts") or {}, sweep.variants, path)
     return sweep
+
+
+def _contrasts(raw: Any, variants: Mapping[str, Variant], path: Path) -> dict[str, tuple[str, str]]:
+    """``name: [a, b]`` pairs of variants the report also compares directly (a - b)."""
+    if not isinstance(raw, Mapping):
+        raise SweepError(f"{path}: contrasts is a mapping of name: [variant, variant]; got {raw!r}")
+    out = {}
+    for name, pair in raw.items():
+        if not (isinstance(pair, list) and len(pair) == 2 and all(p in variants for p in pair)):
+            raise SweepError(f"{path}: contrasts.{name}: two variants of {sorted(variants)}; got {pair!r}")
+        out[str(name)] = (pair[0], pair[1])
+    return out
 
 
 def _start(sweep: Sweep, entry: Mapping, seed: int) -> list[str]:
