@@ -12,7 +12,8 @@
 #    ended on), sft_restart (SFT again from the exported model: fresh AdamW, the local
 #    recipe's warmup and cosine from 2e-3). Each arm's Δ is against the plateau model.
 #    The verdict is the per-seed difference between the better GRPO arm and the better
-#    continued-SFT arm, counted only when all three seeds agree.
+#    continued-SFT arm (the contrasts below pair each GRPO arm with each SFT arm
+#    directly), counted only when all three seeds agree (the report's "robust").
 # Matched compute: 100 GRPO steps at G = 8 took 528 s with prefix sharing off at one
 # thread beside another trial (docs/ablations.md), ~380 s with it on (~1.4x faster,
 # paper_small.yaml); an SFT step took 0.62-0.68 s there, so 600 SFT steps (~390 s).
@@ -46,3 +47,8 @@ variants:
   grpo_lr6e-5: {from: sft_2000, overrides: [grpo.lr=6.0e-5], group: arms}
   sft_more: {continue: sft_2000, overrides: [sft.steps=2600, sft.schedule_steps=2000], group: arms}
   sft_restart: {from: sft_2000, overrides: ["stages=[sft]", sft.steps=600], group: arms}
+contrasts:
+  grpo_vs_sft_more: [grpo, sft_more]
+  grpo_vs_sft_restart: [grpo, sft_restart]
+  grpo_lr6e-5_vs_sft_more: [grpo_lr6e-5, sft_more]
+  grpo_lr6e-5_vs_sft_restart: [grpo_lr6e-5, sft_restart]
