@@ -4,6 +4,7 @@ sweep on Ray Tune (smoke recipe) that is killed, resumed and reported."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -35,6 +36,27 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
     assert no_pos.model.name_or_path == "/tmp/x/shared/sft/seed0/models/sft"
 
 
+def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
+    """Each arm starts from the same seed's sft_2000: GRPO from its export, sft_more from
+    its last checkpoint with the schedule kept (2000 steps, lr at its floor after)."""
+    path = REPO / "recipes" / "sweeps" / "rl_vs_sft.yaml"
+    assert main([str(path), "--dry-run", "--out", "/tmp/x"]) == 0
+    assert "21 runs; baseline sft_2000" in capsys.readouterr().out
+    sweep = load_sweep(path, "/tmp/x")
+    configs = sweep.configs()
+    assert sweep.seeds == [0, 1, 2] and all(c.learner.prefix_sharing for c in configs.values())
+    plateau = "/tmp/x/shared/sft_2000/seed2"
+    more, restart = configs["variant/sft_more/seed2"], configs["variant/sft_restart/seed2"]
+    assert more.resume == f"{plateau}/checkpoints/step_2000" and more.stages == ["sft"]
+    assert (more.sft.steps, more.sft.schedule_steps, more.sft.lr) == (2600, 2000, restart.sft.lr)
+    assert restart.model.name_or_path == f"{plateau}/models/sft" and restart.stages == ["sft"]
+    assert (restart.resume, restart.sft.steps, restart.sft.schedule_steps) == ("auto", 600, 0)
+    assert configs["variant/grpo_lr6e-5/seed2"].grpo.lr == 6e-5
+    assert configs["variant/grpo/seed2"].model.name_or_path == f"{plateau}/models/sft"
+    assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5"}
+    assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart"}
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -45,6 +67,10 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
         ("recipe: local\nbaseline: b\nvariants: {b: {}}", "missing key 'name'"),
         ("name: a\nrecipe: local\nbaseline: b\nmax_concurrent: 0\nvariants: {b: {}}", "max_concurrent must be"),
         ("name: a\nrecipe: local\nbaseline: b\ncpus_per_trial: two\nvariants: {b: {}}", "cpus_per_trial must"),
+        ("name: a\nrecipe: local\nbaseline: b\nshared: {s: {}}\nvariants: {b: {from: s, continue: s}}",
+         "from and continue exclude each other"),
+        ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {continue: nope}}", "continue 'nope' is not a shared"),
+        ("name: a\nrecipe: local\nbaseline: b\ncontrasts: {v: [b, c]}\nvariants: {b: {}}", "contrasts.v: two variants"),
     ],
 )
 def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
@@ -142,17 +168,23 @@ def test_the_report_table_shows_the_seed_spread_with_several_seeds():
     from r2dist.sweep.report import markdown
 
     figures = {k: 0.5 for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg", "collision_avg", "reward")}
-    stat = {"mean": 0.0, "se": 0.01, "n": 10}
+    stat = {"mean": 0.0, "se": 0.01, "n": 10, "ci": [-0.02, 0.02], "p_holm": 1.0, "robust": False,
+            "per_seed": [{"mean": 0.01, "se": 0.02}, {"mean": -0.01, "se": 0.02}]}  # fmt: skip
     variant = {
-        "group": "g", "paper_l2": None, "paper_direction": None, "agrees": None,
+        "group": "g", "paper_l2": None, "paper_direction": None, "agrees": None, "significant": False,
         "figures": {**figures, "l2_avg_seed_std": 0.123, "train_steps": 100, "train_s": 300.0},
-        "vs_baseline": {"reward": stat, "l2_m": stat},
+        "vs_baseline": {"reward": stat, "l2_m": stat, "collision_pct": stat},
+        "per_seed": [],
     }  # fmt: skip
-    one = markdown({"seeds": [0], "baseline": "b", "variants": {"b": variant}})
-    two = markdown({"seeds": [0, 1], "baseline": "b", "variants": {"b": variant}})
-    assert "seed s.d." not in one and "| 0.123 |" not in one
-    assert "L2 avg seed s.d." in two and "| 0.500 | 0.123 |" in two
-    assert all(line.count("|") == two.splitlines()[0].count("|") for line in two.splitlines())
+    report = {"baseline": "b", "alpha": 0.05, "comparisons": 1, "contrasts": {},
+              "paired_on": {"waypoint_weights": [1 / 6] * 6}}  # fmt: skip
+    one = markdown({**report, "seeds": [0], "variants": {"b": variant}})
+    two = markdown({**report, "seeds": [0, 1], "variants": {"b": variant, "v": variant}})
+    assert "seed s.d." not in one and "| 0.123 |" not in one and "One seed only" in one
+    assert "L2 avg seed s.d." in two and "| 0.500 | 0.123 |" in two and "2 seeds" in two
+    assert "| +0.010 ± 0.020 / -0.010 ± 0.020 | no |" in two  # v's per-seed figures, not robust
+    table = [line for line in two.splitlines() if line.startswith("|")][:4]
+    assert all(line.count("|") == table[0].count("|") for line in table)
 
 
 def test_every_variant_is_scored_with_the_baselines_reward():
@@ -171,11 +203,60 @@ def test_every_variant_is_scored_with_the_baselines_reward():
     assert rows["a"]["total"] == pytest.approx(1.0 + 1.0 / (1.0 + 2.0))
 
 
-def test_a_direction_counts_only_beyond_two_standard_errors():
+def test_a_direction_counts_only_below_the_level_after_holm():
     from r2dist.sweep.report import significant
 
-    assert significant({"mean": 0.03, "se": 0.01, "n": 9})
-    assert significant({"mean": -0.03, "se": 0.01, "n": 9})
-    assert not significant({"mean": 0.019, "se": 0.01, "n": 9})
-    assert not significant({"mean": 0.5, "se": None, "n": 1})
-    assert not significant({"mean": None, "se": None, "n": 0})
+    assert significant({"mean": 0.03, "se": 0.01, "p": 0.003, "p_holm": 0.049})
+    assert not significant({"mean": 0.03, "se": 0.01, "p": 0.003, "p_holm": 0.05})
+    assert not significant({"mean": 0.5, "se": None, "p": None, "p_holm": None})
+
+
+def _checkpoint(run: Path, step: int) -> Path:
+    """A complete SFT checkpoint of ``run`` at ``step`` (its files as the trainer marks them)."""
+    from r2dist.train.checkpoint import COMPLETE, STATE_FILE
+
+    path = run / "checkpoints" / f"step_{step}"
+    path.mkdir(parents=True)
+    (path / STATE_FILE).write_text(json.dumps({"stage": "sft", "stage_step": step, "global_step": step}))
+    (path / COMPLETE).write_text("ok\n")
+    return path
+
+
+def test_a_restarted_continue_trial_resumes_the_run_it_began(tmp_path):
+    """A ``continue`` variant's trial passes resume=PATH each time Tune starts it; the second
+    time its directory already began from PATH: it continues (from PATH while it has no
+    checkpoint of its own, then from its newest), while another run's PATH is still refused."""
+    from r2dist.recipes import load_config
+    from r2dist.train.checkpoint import RunProgress
+    from r2dist.train.errors import RunError
+    from r2dist.train.start import plan
+
+    theirs, out = _checkpoint(tmp_path / "shared", 150), tmp_path / "trial"
+    cfg = load_config("smoke", ["stages=[sft]", "sft.steps=300", f"resume={theirs}", f"output_dir={out}"])
+    first = plan(cfg, out)
+    assert first.origin and first.checkpoint == theirs and first.skip == ("eval_base",)
+    out.mkdir()
+    RunProgress(out).start_from(theirs, None, first.skip)  # what the run records, then it is killed
+    again = plan(cfg, out)
+    assert again.checkpoint == theirs and not again.origin and again.state.stage_step == 150
+    own = _checkpoint(out, 200)
+    assert plan(cfg, out).checkpoint == own
+    other = _checkpoint(tmp_path / "other", 150)
+    with pytest.raises(RunError, match="already holds a run"):
+        plan(load_config("smoke", ["stages=[sft]", f"resume={other}", f"output_dir={out}"]), out)
+
+
+def test_schedule_steps_keeps_a_continued_runs_lr_at_its_schedules_end():
+    """sft.steps 1200 with sft.schedule_steps 600: the cosine decays over 600 steps, so at
+    step 600 and after the factor is the floor: 0.1 + 0.9 x 0.5 x (1 + cos pi) = 0.1."""
+    from r2dist.recipes import load_config
+    from r2dist.workers.learner import stage_optim_spec
+    from r2dist.workers.train_engine import lr_factor
+
+    spec = stage_optim_spec(load_config("local", ["sft.steps=1200", "sft.schedule_steps=600"]), "sft")
+    assert spec.total_steps == 600
+    assert lr_factor(spec, 600) == lr_factor(spec, 1199) == pytest.approx(0.1)
+    assert lr_factor(spec, 310) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 290 / 580)))
+    assert stage_optim_spec(load_config("local", ["sft.steps=1200"]), "sft").total_steps == 1200
+    with pytest.raises(ValueError, match="sft.schedule_steps"):
+        load_config("local", ["sft.schedule_steps=-1"])

@@ -85,8 +85,49 @@ def local_run(doc: dict[str, Any]) -> str:
 
 
 def sweep(doc: dict[str, Any]) -> str:
-    """docs/ablations.md's table: the sweep report's own (``r2dist.sweep.report.markdown``)."""
-    return f"{provenance(doc)}.\n\n{sweep_table(doc['figures'])}"
+    """docs/ablations.md's table: the sweep report's own (``r2dist.sweep.report.markdown``),
+    or, for a report written before issue 21's statistics, the table of its time."""
+    report = doc["figures"]
+    table = sweep_table(report) if "paired_on" in report else previous_sweep_table(report)
+    return f"{provenance(doc)}.\n\n{table}"
+
+
+def previous_sweep_table(report: dict[str, Any]) -> str:
+    """The table of a report written before issue 21 (``paper_small.json``, commit 0e7da7a):
+    Δ L2 is the unweighted six-waypoint mean, "ours" the two-s.e. rule, no correction.
+    Goes when that sweep is re-run with the current report code."""
+    head = (
+        "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | reward (baseline's) |"
+        " Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 | paper | agrees | steps | train s |"
+    )
+    lines = [head, "|" + "---|" * head.count(" |")]
+    for name, v in report["variants"].items():
+        f, d = v["figures"], v["vs_baseline"]
+        ours = d["l2_m"]["mean"]
+        call = "" if name == report["baseline"] or ours is None else _arrow(ours) if v["significant"] else "≈"
+        cells = [
+            name, v["group"], *(_m(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+            _num(f["collision_avg"], ".2f"), _m(f["reward"]), _stat(d["reward"]), _stat(d["l2_m"]),
+            call, _num(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
+            _num(f["train_steps"], ".0f"), _num(f["train_s"], ".0f"),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _num(x: float | None, spec: str) -> str:
+    return "–" if x is None else format(x, spec)
+
+
+def _stat(stat: dict[str, Any]) -> str:
+    """``{"mean", "se"}`` as ``+0.029 ± 0.012``, as the report of the time wrote it."""
+    if stat["mean"] is None:
+        return "–"
+    return f"{stat['mean']:+.3f}" + ("" if stat["se"] is None else f" ± {stat['se']:.3f}")
+
+
+def _arrow(delta: float) -> str:
+    return "↑" if delta > 0 else "↓" if delta < 0 else "="
 
 
 def sweep_summary(doc: dict[str, Any]) -> str:
