@@ -105,9 +105,11 @@ class BenchError(RuntimeError):
     """The two sides did not do the same work; the message says how."""
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
+    """Usage errors as one line, named after the tool (``bench_grpo``, ``bench_sft``)."""
+
     def error(self, message: str):
-        print(f"bench_grpo: {message}", file=sys.stderr)
+        print(f"{Path(self.prog).stem}: {message}", file=sys.stderr)
         sys.exit(2)
 
 
@@ -148,7 +150,7 @@ class Timings:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = _Parser(description=__doc__.splitlines()[0])
+    p = Parser(description=__doc__.splitlines()[0])
     for name, default, text in [
         ("runs", 3, "runs, each with both sides built afresh"),
         ("steps", 8, "timed step pairs per run"),
@@ -497,13 +499,15 @@ def paired_run(setup: Setup, processor, micro: dict[str, int], steps: int, quiet
     return clock.r2dist, clock, trainer
 
 
-def pick_micro_batches(setup: Setup, processor) -> tuple[dict[str, int], list[str]]:
+def pick_micro_batches(setup, processor, paired=paired_run) -> tuple[dict[str, int], list[str]]:
     """Each side's fastest micro-batch size over a short run of every candidate (the
-    first pair of each run is its warm-up and not counted)."""
+    first pair of each run is its warm-up and not counted). ``paired`` is the bench's
+    ``paired_run`` (tools/bench_sft.py passes its own); ``setup.args`` has
+    ``micro_batches`` and ``trial_steps``."""
     args = setup.args
     trials: dict[str, dict[int, float]] = {"r2dist": {}, "trl": {}}
     for m in args.micro_batches:
-        r2dist, clock, trainer = paired_run(
+        r2dist, clock, trainer = paired(
             setup, processor, {"r2dist": m, "trl": m}, 1 + args.trial_steps, quiet=True
         )
         trials["r2dist"][m] = med(r2dist.timings.step[1:])
@@ -796,11 +800,17 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
+    return run_bench("bench_grpo", parse_args(argv), run)
+
+
+def run_bench(name: str, args: argparse.Namespace, run) -> int:
+    """A TRL bench's main once its arguments are parsed: ``run(args)``'s result as the
+    last line of output and into ``args.result``; exit 2 without TRL or on a bad
+    recipe, 1 when the two sides did not do the same work."""
     try:
         import trl  # noqa: F401
     except ImportError:
-        print("bench_grpo: TRL is not installed: pip install -e '.[bench]'", file=sys.stderr)
+        print(f"{name}: TRL is not installed: pip install -e '.[bench]'", file=sys.stderr)
         return 2
     from transformers.utils import logging as hf_logging
 
@@ -810,7 +820,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run(args)
     except (RecipeError, BenchError) as exc:
-        print(f"bench_grpo: {exc}", file=sys.stderr)
+        print(f"{name}: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, RecipeError) else 1
     print(json.dumps(result))
     results.write(args.result, result)
