@@ -27,6 +27,7 @@ from r2dist.algo import (
     token_logprobs,
 )
 from r2dist.config import AlgorithmConfig
+from r2dist.tracking import keys
 
 EPS = 1e-6
 MODES = sorted(AGG_MODES)
@@ -82,7 +83,7 @@ def test_advantages_bad_input():
 def test_group_stats_hand_case():
     s = group_stats(t([1.0, 2.0, 3.0, 3.0, 3.0, 3.0]), 3)
     # Means 2 and 3 -> 2.5; sample stds 1 and 0 -> 0.5; one of two groups flat.
-    assert s == {"reward/mean": 2.5, "reward/group_std/mean": 0.5, "reward/frac_zero_std": 0.5}
+    assert s == {keys.REWARD_GROUP_STD: 0.5, keys.REWARD_FRAC_ZERO_STD: 0.5}
 
 
 grid = st.integers(-16, 16).map(lambda k: k / 4)  # exact in binary: shifts stay exact

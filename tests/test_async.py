@@ -17,12 +17,16 @@ from r2dist.algo import group_advantages, grpo_loss
 from r2dist.config import AlgorithmConfig
 from r2dist.data.io import load_dataset
 from r2dist.recipes import RecipeError, load_config
+from r2dist.rollout.base import Generation
 from r2dist.runtime.local import LocalRuntime
 from r2dist.runtime.ray_runtime import RayRuntime
+from r2dist.tracking import keys
 from r2dist.train.data_order import step_ids
-from r2dist.train.grpo import grpo_step
+from r2dist.train.grpo import async_metrics, grpo_step
 from r2dist.train.rollout_queue import RolloutQueue, load_inflight, sampling_params
+from r2dist.train.timing import PhaseTimer
 from r2dist.workers.learner import GRPOBatch
+from r2dist.workers.rollout_worker import Ready, Rollouts
 
 STEPS = 3
 
@@ -119,9 +123,28 @@ def test_a_batch_staler_than_k_is_dropped_counted_and_sampled_again(world):
     queue.fill(0)
     queue.take(0)
     queue.fill(1)
-    queue.pending[1] = dataclasses.replace(queue._resolve(1, queue.pending[1]), version=-1)
+    fresh = queue._resolve(1, queue.pending[1])
+    # One response sampled two versions back makes the whole batch too stale.
+    queue.pending[1] = dataclasses.replace(fresh, versions=[-1, *fresh.versions[1:]])
     batch = queue.take(1)
     assert (queue.dropped, batch.version) == (1, 0)
+
+
+def test_each_response_keeps_its_version_and_staleness_is_their_mean_and_max(world):
+    """A revived worker's share, sampled at version 5 beside three of the built weights
+    (engine version 0, i.e. the queue's first step 3): the step-6 mean and max differ."""
+    groups = [[Generation([1], "a", True, version=v) for v in (0, 0, 0, 5)]]
+    rollout = SimpleNamespace(submit=lambda *args: Ready(Rollouts(groups, generate_s=1.5)))
+    queue = RolloutQueue(config(world, 3), world.train, rollout, 3, 7)
+    queue.fill(6)
+    batch = queue.take(6)
+    assert (batch.versions, batch.version) == ([3, 3, 3, 5], 3)
+    timer = PhaseTimer()
+    timer.seconds = {"step": 2.0, "ref": 0.25, "update": 0.75}
+    metrics = async_metrics(6, batch, timer, dropped=0)
+    assert (metrics[keys.ASYNC_STALENESS_MEAN], metrics[keys.ASYNC_STALENESS_MAX]) == (2.5, 3.0)
+    assert metrics[keys.timing("rollout_waits_for_learner")] == 0.5  # the step beyond generation
+    assert metrics[keys.ASYNC_LEARNER_IDLE] == 0.5
 
 
 def test_the_decoupled_objective_by_hand():

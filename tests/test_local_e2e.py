@@ -219,7 +219,7 @@ def test_killed_async_run_resumes_with_its_batch_in_flight(tmp_path, cache, four
     extra = ("grpo.steps=4", "algorithm.max_staleness=1")
     run_until(out, cache, lambda: (checkpoint / "COMPLETE").exists(), *extra)
     inflight = json.loads((checkpoint / "inflight.json").read_text())
-    assert [(b["step"], b["version"]) for b in inflight] == [(2, 1)]
+    assert [(b["step"], set(b["versions"])) for b in inflight] == [(2, {1})]
     run_smoke(out, cache, *extra, "resume=auto")
     resumed = json.loads((out / "summary.json").read_text())
     assert resumed == json.loads((four_step_async_run / "summary.json").read_text())

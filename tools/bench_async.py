@@ -43,7 +43,7 @@ from r2dist import results
 from r2dist.sweep.report import paired, run_figures
 from r2dist.sweep.stats import mean_se
 
-PHASES = ("step", "rollout", "rollout_wait", "reward", "ref", "update", "sync")
+PHASES = ("step", "rollout", "learner_waits_for_rollout", "reward", "ref", "update", "sync")
 QUIET = ["logging.wandb=false", "logging.progress=false", "resume=none"]
 
 
@@ -149,9 +149,9 @@ def stage_figures(figures: dict) -> dict:
 
 def print_speed(s: dict) -> None:
     print(f"\nspeed: runtime=ray, local recipe's GRPO stage, medians over {s['k0']['steps']} steps per k")
-    print(f"{'':>22} {'k=0':>8} {'k=1':>8}")
+    print(f"{'':>26} {'k=0':>8} {'k=1':>8}")
     for key in (*PHASES, "tokens_per_s", "staleness_mean", "rollout_idle_ratio", "learner_idle_ratio"):
-        print(f"{key:>22} {s['k0'][key]:>8.3f} {s['k1'][key]:>8.3f}")
+        print(f"{key:>26} {s['k0'][key]:>8.3f} {s['k1'][key]:>8.3f}")
     rounds = ", ".join(f"{r:.2f}" for r in s["speedup_per_round"])
     print(f"speedup (k=0 step / k=1 step): {s['speedup']:.2f}x  (per round: {rounds})")
 

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from r2dist.algo.lookup import select
+from r2dist.tracking import keys
 
 # centred rewards [B, G] (float64), eps -> advantages [B, G]
 StdMode = Callable[[Tensor, float], Tensor]
@@ -73,9 +74,10 @@ def group_advantages(
 
 
 def group_stats(rewards: Tensor, group_size: int) -> dict[str, float]:
-    """Reward diagnostics: mean, mean within-group (sample) std, share of flat groups.
+    """Reward diagnostics: mean within-group (sample) std, share of flat groups.
 
-    ``reward/frac_zero_std`` is the fraction of groups that teach nothing.
+    ``reward/frac_zero_std`` is the fraction of groups that teach nothing. The mean
+    reward is the RewardBatch's ``reward/total/mean``, not repeated here.
     """
     grouped = _grouped(rewards, group_size)
     constant = _is_constant(grouped).squeeze(-1)
@@ -85,7 +87,6 @@ def group_stats(rewards: Tensor, group_size: int) -> dict[str, float]:
         std = torch.zeros(grouped.shape[0], dtype=grouped.dtype)
     std = torch.where(constant, torch.zeros_like(std), std)
     return {
-        "reward/mean": float(grouped.mean()),
-        "reward/group_std/mean": float(std.mean()),
-        "reward/frac_zero_std": float(constant.double().mean()),
+        keys.REWARD_GROUP_STD: float(std.mean()),
+        keys.REWARD_FRAC_ZERO_STD: float(constant.double().mean()),
     }

@@ -36,19 +36,33 @@ RESPONSE_LENGTH_MAX = "response_length/max"
 RESPONSE_LENGTH_CLIP_RATIO = "response_length/clip_ratio"  # responses cut at max_new_tokens
 
 # Wall time of each phase of one GRPO step (the controller's named calls). rollout is
-# the workers' generation time; rollout_wait the learner's wait for the batch;
-# learner_wait the rollout workers' idle time in the step.
-TIMING_PHASES = ("rollout", "rollout_wait", "learner_wait", "reward", "ref", "update", "sync", "step")
+# the workers' generation time. The two waits are named <who>_waits_for_<whom>:
+# learner_waits_for_rollout is the learner's wait for its batch, and
+# rollout_waits_for_learner the rollout workers' idle time in the step.
+TIMING_PHASES = (
+    "rollout",
+    "learner_waits_for_rollout",
+    "rollout_waits_for_learner",
+    "reward",
+    "ref",
+    "update",
+    "sync",
+    "step",
+)
 
 # Asynchronous actor-learner (algorithm.max_staleness; docs/ray.md).
-ASYNC_STALENESS_MEAN = "async/staleness_mean"  # learner version - sampling version
-ASYNC_STALENESS_MAX = "async/staleness_max"
+# Staleness of a response: the learner's version minus the version that sampled it.
+ASYNC_STALENESS_MEAN = "async/staleness_mean"  # mean over the step's responses
+ASYNC_STALENESS_MAX = "async/staleness_max"  # the stalest response of the step
 ASYNC_DROPPED_BATCHES = "async/dropped_batches"  # too stale to train on, so far
-ASYNC_ROLLOUT_IDLE = "async/rollout_idle_ratio"  # learner_wait / step
+ASYNC_ROLLOUT_IDLE = "async/rollout_idle_ratio"  # rollout_waits_for_learner / step
 ASYNC_LEARNER_IDLE = "async/learner_idle_ratio"  # 1 - (ref + update) / step
 ACTOR_BEHAVIOUR_WEIGHT = "actor/behaviour_weight"  # mean pi_prox / pi_behaviour (stale batches)
 
 PERF_TOKENS_PER_S = "perf/tokens_per_s"
+# Peak GPU memory of a learner phase (sft, old, ref, update), in GiB: ``of_phase``.
+PERF_MAX_MEMORY_ALLOCATED_GB = "perf/max_memory_allocated_gb"
+PERF_MAX_MEMORY_RESERVED_GB = "perf/max_memory_reserved_gb"
 
 # Media.
 SAMPLES_TABLE = "samples/responses"
@@ -67,6 +81,13 @@ def timing(phase: str) -> str:
     if phase not in TIMING_PHASES:
         raise KeyError(f"unknown timing phase '{phase}'; known: {', '.join(TIMING_PHASES)}")
     return f"timing_s/{phase}"
+
+
+def of_phase(key: str, phase: str) -> str:
+    """``<key>/<phase>`` for a per-phase figure, e.g. ``perf/max_memory_allocated_gb/update``."""
+    if not phase.isidentifier():
+        raise KeyError(f"phase name {phase!r} is not an identifier")
+    return f"{key}/{phase}"
 
 
 def eval_key(protocol: str, name: str, prefix: str = "eval") -> str:

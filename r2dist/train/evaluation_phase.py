@@ -40,7 +40,7 @@ def evaluate_policy(ctx: RunContext, rollout, stage: str, global_step: int, writ
     params = SamplingParams(max_new_tokens=cfg.eval.max_new_tokens, greedy=True)
     texts: list[str] = []
     size = cfg.eval.batch_size
-    with stage_progress(f"eval/{stage}", len(samples), 0, cfg.logging.progress) as bar:
+    with stage_progress(f"eval {stage}", len(samples), 0, cfg.logging.progress) as bar:
         for start in range(0, len(samples), size):
             chunk = [s.id for s in samples[start : start + size]]
             texts.extend(group[0].text for group in rollout.generate("eval", chunk, 1, params))

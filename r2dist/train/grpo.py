@@ -35,7 +35,7 @@ def grpo_step(
     timer = PhaseTimer()
     with timer("step"):
         queue.fill(step)
-        with timer("rollout_wait"):
+        with timer("learner_waits_for_rollout"):
             sampled = queue.take(step)
         # The learner phase begins: a colocated engine frees its GPU until the sync below.
         rollout.sleep()
@@ -75,14 +75,14 @@ def behaviour(cfg, sampled: SampledBatch) -> list[list[float]] | None:
 def async_metrics(step: int, sampled: SampledBatch, timer: PhaseTimer, dropped: int) -> dict[str, float]:
     """How stale the batch was and who waited for whom (docs/ray.md, "Asynchronous")."""
     t = timer.seconds
-    staleness = float(step - sampled.version)
+    staleness = [step - v for v in sampled.versions]  # one per response
     learner_busy = t["ref"] + t["update"]
     return {
-        keys.ASYNC_STALENESS_MEAN: staleness,
-        keys.ASYNC_STALENESS_MAX: staleness,
+        keys.ASYNC_STALENESS_MEAN: float(np.mean(staleness)),
+        keys.ASYNC_STALENESS_MAX: float(max(staleness)),
         keys.ASYNC_DROPPED_BATCHES: float(dropped),
         keys.timing("rollout"): sampled.generate_s,
-        keys.timing("learner_wait"): max(t["step"] - sampled.generate_s, 0.0),
+        keys.timing("rollout_waits_for_learner"): max(t["step"] - sampled.generate_s, 0.0),
         keys.ASYNC_ROLLOUT_IDLE: max(1.0 - sampled.generate_s / t["step"], 0.0),
         keys.ASYNC_LEARNER_IDLE: max(1.0 - learner_busy / t["step"], 0.0),
     }

@@ -47,13 +47,18 @@ class _Submitted:
 
 @dataclass
 class SampledBatch:
-    """The responses of one step, prompt-major, and the policy version that sampled them."""
+    """The responses of one step, prompt-major, and the policy version that sampled each."""
 
     step: int
     row_ids: list[str]  # the prompt id of each response
     responses: list[Generation]
-    version: int  # learner updates behind the sampling weights
+    versions: list[int]  # per response: the learner updates behind its sampling weights
     generate_s: float  # the rollout workers' generation time
+
+    @property
+    def version(self) -> int:
+        """The batch's version: a batch of mixed versions (a revived worker) counts as its stalest."""
+        return min(self.versions)
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "responses": [asdict(r) for r in self.responses]}
@@ -127,10 +132,9 @@ class RolloutQueue:
             return item
         rollouts = item.pending.result()
         responses = [g for group in rollouts.groups for g in group]
-        # Engine version 0 is the weights the workers were built from; a batch of mixed
-        # versions (a revived worker) counts as its stalest.
-        version = min(g.version or self.first_step for g in responses)
-        return SampledBatch(step, item.row_ids, responses, version, rollouts.generate_s)
+        # Engine version 0 is the weights the workers were built from.
+        versions = [g.version or self.first_step for g in responses]
+        return SampledBatch(step, item.row_ids, responses, versions, rollouts.generate_s)
 
 
 def sampling_params(cfg: Config, step: int) -> SamplingParams:

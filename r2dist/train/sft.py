@@ -30,7 +30,7 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
                 keys.SFT_GRAD_NORM: stats.grad_norm,
                 keys.SFT_LR: stats.lr,
                 keys.ACTOR_SKIPPED_NONFINITE: learner.skipped_steps,
-                "timing_s/step": elapsed,
+                keys.timing("step"): elapsed,
                 keys.PERF_TOKENS_PER_S: stats.tokens / elapsed,
                 **stats.memory_gb,  # GPU memory
             }

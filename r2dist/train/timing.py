@@ -6,6 +6,8 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from r2dist.tracking import keys
+
 
 class PhaseTimer:
     def __init__(self) -> None:
@@ -20,4 +22,4 @@ class PhaseTimer:
             self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - start
 
     def as_metrics(self) -> dict[str, float]:
-        return {f"timing_s/{k}": v for k, v in self.seconds.items()}
+        return {keys.timing(k): v for k, v in self.seconds.items()}

@@ -26,6 +26,7 @@ from r2dist.config import Config
 from r2dist.models.batching import SequenceBatch, sequence_batch
 from r2dist.models.loading import load_model, load_policy, load_processor
 from r2dist.models.shared_prefix import SharedPrefixBatch, shared_prefix_batch, shared_prefix_logits
+from r2dist.tracking import keys
 from r2dist.workers.distributed import (
     all_finite,
     rows_or_dummy,
@@ -379,8 +380,8 @@ class Learner:
             return {}
         gib = 2**30
         out = {
-            f"perf/max_memory_allocated_gb/{phase}": torch.cuda.max_memory_allocated() / gib,
-            f"perf/max_memory_reserved_gb/{phase}": torch.cuda.max_memory_reserved() / gib,
+            keys.of_phase(keys.PERF_MAX_MEMORY_ALLOCATED_GB, phase): torch.cuda.max_memory_allocated() / gib,
+            keys.of_phase(keys.PERF_MAX_MEMORY_RESERVED_GB, phase): torch.cuda.max_memory_reserved() / gib,
         }
         torch.cuda.reset_peak_memory_stats()
         if phase != "sft":
