@@ -50,6 +50,7 @@ from r2dist.train.checkpoint import (
     mark_complete,
     prune,
     read_state,
+    save_checkpoint,
 )
 from r2dist.train.errors import RunError
 from r2dist.train.prepare import prepare_model
@@ -639,6 +640,24 @@ def test_only_strict_step_names_are_checkpoints(tmp_path: Path):
     ]
     with pytest.raises(FileNotFoundError, match="is not a complete checkpoint"):
         read_state(tmp_path / "checkpoints" / "step_1_copy")
+
+
+def test_both_stages_save_through_the_one_checkpoint_writer(tmp_path: Path):
+    from r2dist.train import grpo, sft
+
+    assert sft.save_checkpoint is grpo.save_checkpoint is save_checkpoint
+
+    class Learner:
+        def save(self, path: Path) -> None:
+            (path / "model.safetensors").write_bytes(b"weights")
+
+    def inflight(path: Path) -> None:
+        (path / "inflight.json").write_text("[]")
+
+    for step in (2, 4, 6):
+        last = save_checkpoint(tmp_path, 2, Learner(), TrainerState("grpo", step, step), inflight)
+    assert complete_checkpoints(tmp_path) == [tmp_path / "checkpoints" / f"step_{n}" for n in (4, 6)]
+    assert read_state(last) == TrainerState("grpo", 6, 6) and (last / "inflight.json").is_file()
 
 
 def test_a_second_run_in_the_same_output_directory_is_refused(cache: Path, tmp_path: Path):

@@ -14,10 +14,10 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from r2dist.durable import fsync_dir, fsync_tree, write_atomic
 
@@ -53,6 +53,30 @@ def checkpoint_dir(output_dir: Path, global_step: int) -> Path:
         shutil.rmtree(path)
     path.mkdir(parents=True)
     fsync_dir(path.parent)
+    return path
+
+
+class Saves(Protocol):
+    """A learner (in process or a Ray group): writes its model and optimizer state."""
+
+    def save(self, path: Path) -> None: ...
+
+
+def save_checkpoint(
+    output_dir: Path,
+    keep_last: int,
+    learner: Saves,
+    state: TrainerState,
+    save_more: Callable[[Path], None] | None = None,
+) -> Path:
+    """One stage's checkpoint, SFT's or GRPO's, marked complete, the old ones pruned;
+    ``save_more(path)`` writes what else the stage resumes from (GRPO's batches in flight)."""
+    path = checkpoint_dir(output_dir, state.global_step)
+    learner.save(path)
+    if save_more is not None:
+        save_more(path)
+    mark_complete(path, state)
+    prune(output_dir, keep_last)
     return path
 
 

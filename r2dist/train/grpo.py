@@ -10,11 +10,10 @@ import torch
 from r2dist.algo import group_advantages, group_stats
 from r2dist.tracking import keys
 from r2dist.tracking.progress import stage_progress
-from r2dist.train.checkpoint import TrainerState
+from r2dist.train.checkpoint import TrainerState, save_checkpoint
 from r2dist.train.context import RunContext
 from r2dist.train.evaluation_phase import evaluate_policy
 from r2dist.train.rollout_queue import RolloutQueue, SampledBatch, load_inflight
-from r2dist.train.sft import save_checkpoint
 from r2dist.train.timing import PhaseTimer
 from r2dist.workers.learner import GRPOBatch
 from r2dist.workers.learner_stats import GRPOStats
@@ -138,7 +137,8 @@ def run_grpo(
             if cfg.eval.every_n_steps and (step + 1) % cfg.eval.every_n_steps == 0 and step + 1 < cfg.grpo.steps:
                 evaluate_policy(ctx, workers[0], "grpo", global_step, write=False)
             if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.grpo.steps:
-                save_checkpoint(ctx, learner, TrainerState("grpo", step + 1, global_step), queue.save)
+                state = TrainerState("grpo", step + 1, global_step)
+                save_checkpoint(ctx.output_dir, cfg.checkpoint.keep_last, learner, state, queue.save)
     out = ctx.model_dir("grpo")
     learner.export(out)
     return out

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from r2dist.tracking import keys
 from r2dist.tracking.progress import stage_progress
-from r2dist.train.checkpoint import TrainerState, checkpoint_dir, mark_complete, prune
+from r2dist.train.checkpoint import TrainerState, save_checkpoint
 from r2dist.train.context import RunContext
 from r2dist.train.data_order import step_ids
 
@@ -39,20 +38,9 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
                 ctx.tracker.log(metrics, global_step)
             bar.update(1, loss=metrics[keys.SFT_LOSS], lr=stats.lr)
             if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.sft.steps:
-                save_checkpoint(ctx, learner, TrainerState("sft", step + 1, global_step))
+                state = TrainerState("sft", step + 1, global_step)
+                save_checkpoint(ctx.output_dir, cfg.checkpoint.keep_last, learner, state)
     out = ctx.model_dir("sft")
     learner.export(out)
     return out
 
-
-def save_checkpoint(
-    ctx: RunContext, learner, state: TrainerState, save_more: Callable[[Path], None] | None = None
-) -> Path:
-    """``save_more(path)`` writes what else the stage must resume from (GRPO's batches in flight)."""
-    path = checkpoint_dir(ctx.output_dir, state.global_step)
-    learner.save(path)
-    if save_more is not None:
-        save_more(path)
-    mark_complete(path, state)
-    prune(ctx.output_dir, ctx.cfg.checkpoint.keep_last)
-    return path
