@@ -95,7 +95,7 @@ def grpo_with_evaluations(root, splits, model, sleep: bool) -> tuple[Watched, li
     runtime = Watched(cfg, splits)
     data = load_dataset(splits["train"])
     out = root / ("sleep" if sleep else "awake") / "run"
-    with Tracker(cfg, out) as tracker:
+    with Tracker(cfg.logging, out) as tracker:
         ctx = RunContext(cfg, out, runtime, tracker, RunProgress(out), data, data, {"grpo": 0})
         run_grpo(ctx, model, model, None, 0)
     records = [r for r in tracker_records(out) if any(k.startswith("eval/") for k in r)]

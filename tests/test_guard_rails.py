@@ -704,12 +704,12 @@ def test_a_stale_lock_from_a_dead_run_is_taken_over_with_a_note(tmp_path: Path, 
 def test_metrics_jsonl_is_repaired_and_never_holds_a_step_twice(tmp_path: Path):
     cfg = Config()
     cfg.logging.wandb = False
-    with Tracker(cfg, tmp_path) as tracker:
+    with Tracker(cfg.logging, tmp_path) as tracker:
         for step in (1, 2, 3, 4):
             tracker.log({"loss": float(step)}, step)
     with (tmp_path / "metrics.jsonl").open("a") as fh:
         fh.write('{"step": 5, "loss": 5')  # a kill mid-line
-    with Tracker(cfg, tmp_path, keep_through=2) as resumed:  # resumed from the step-2 checkpoint
+    with Tracker(cfg.logging, tmp_path, keep_through=2) as resumed:  # resumed from the step-2 checkpoint
         resumed.log({"eval/l2": 0.5}, 2)  # an evaluation at the checkpoint's step merges in
         resumed.log({"loss": 30.0}, 3)
     lines = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]

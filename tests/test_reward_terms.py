@@ -55,7 +55,7 @@ def _logged(scores, tmp_path) -> tuple[dict[str, float], list[dict]]:
     rewards = torch.as_tensor(scores.reward, dtype=torch.float32)
     cfg = Config(rollout=RolloutConfig(group_size=n))
     metrics = step_metrics(cfg, GRPOStats(lr=1e-6), scores, rewards, responses, timer, 0)
-    tracker = Tracker(Config(logging=LoggingConfig(wandb=False)), tmp_path)
+    tracker = Tracker(LoggingConfig(wandb=False), tmp_path)
     scored = list(zip([f"s{i}" for i in range(n)], responses, scores.rows(), strict=True))
     log_samples_table(SimpleNamespace(tracker=tracker), scored, step=1)
     tracker.finish()

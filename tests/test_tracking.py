@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from r2dist.config import Config  # noqa: E402
+from r2dist.recipes import config_to_dict  # noqa: E402
 from r2dist.tracking import keys  # noqa: E402
 from r2dist.tracking.progress import stage_progress  # noqa: E402
 from r2dist.tracking.tracker import RUN_ID_FILE, Tracker  # noqa: E402
@@ -42,7 +43,7 @@ def _offline_runs(output_dir: Path) -> list[Path]:
 def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
     out = offline / "run_a"
     cfg = Config()
-    with Tracker(cfg, out) as tracker:
+    with Tracker(cfg.logging, out) as tracker:
         tracker.log({keys.ACTOR_KL: 0.5, keys.reward_mean("pos"): np.float32(0.25)}, step=0)
         tracker.log({keys.ACTOR_KL: float("nan"), "count": np.int64(3)}, step=1)
         fig, ax = plt.subplots()
@@ -70,7 +71,7 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
     assert list((run_dir / "files" / "media" / "table").rglob("*.table.json"))
     assert (out / RUN_ID_FILE).read_text().strip() == run_id
 
-    with Tracker(cfg, out) as resumed:  # a resume continues the same run
+    with Tracker(cfg.logging, out) as resumed:  # a resume continues the same run
         assert resumed.wandb_run.id == run_id
         resumed.log({keys.ACTOR_KL: 0.25}, step=0)  # a step logged again merges into its line
     lines = _lines(out / "metrics.jsonl")
@@ -84,7 +85,7 @@ def test_wandb_offline_metrics_image_table_and_resume(offline: Path) -> None:
 
 def test_run_name_defaults_to_the_output_dir(offline: Path) -> None:
     cfg = Config()
-    with Tracker(cfg, offline / "my_run") as tracker:
+    with Tracker(cfg.logging, offline / "my_run", config_to_dict(cfg)) as tracker:
         assert tracker.wandb_run.name == "my_run"
         assert tracker.wandb_run.project == "r2dist"
         assert tracker.wandb_run.config["grpo"]["steps"] == cfg.grpo.steps
@@ -96,7 +97,7 @@ def test_without_wandb_nothing_imports_it(tmp_path: Path) -> None:
         "from r2dist.recipes import load_config\n"
         "from r2dist.tracking.tracker import Tracker\n"
         "cfg = load_config('local', ['logging.wandb=false'])\n"
-        f"with Tracker(cfg, Path({str(tmp_path)!r})) as t:\n"
+        f"with Tracker(cfg.logging, Path({str(tmp_path)!r})) as t:\n"
         "    t.log({'a': 1.0}, step=5)\n"
         "    t.log_table('t', ['x'], [[1]], step=5)\n"
         "assert 'wandb' not in sys.modules, 'wandb was imported'\n"
@@ -109,10 +110,21 @@ def test_without_wandb_nothing_imports_it(tmp_path: Path) -> None:
     assert not (tmp_path / "wandb").exists() and not (tmp_path / RUN_ID_FILE).exists()
 
 
+def test_the_tracker_loads_no_recipe_machinery() -> None:
+    """A logging leaf: importing it pulls in the schema, not recipe loading or validation."""
+    script = (
+        "import sys; import r2dist.tracking.tracker\n"
+        "loaded = sorted(m for m in sys.modules if m.startswith('r2dist'))\n"
+        "assert not {'r2dist.recipes', 'r2dist.validate'} & set(loaded), loaded\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_a_non_number_metric_names_its_key(tmp_path: Path) -> None:
     cfg = Config()
     cfg.logging.wandb = False
-    with Tracker(cfg, tmp_path) as tracker, pytest.raises(TypeError, match="metric 'oops'"):
+    with Tracker(cfg.logging, tmp_path) as tracker, pytest.raises(TypeError, match="metric 'oops'"):
         tracker.log({"oops": "high"}, step=0)  # type: ignore[dict-item]
 
 

@@ -2,8 +2,9 @@
 
 Every record is also kept on disk (scalars in ``metrics.jsonl``, figures under
 ``media/``, tables under ``tables/``), so a run with wandb off loses nothing.
-wandb is imported only when ``cfg.logging.wandb`` is on and its mode is not
-``disabled``.
+wandb is imported only when ``logging.wandb`` is on and its mode is not
+``disabled``. The tracker is a leaf: it gets the logging settings and the run's
+config as plain values, and never loads or validates a recipe.
 
 ``metrics.jsonl`` holds one line per step: it is repaired when opened (a line
 torn by a kill is dropped, and so are the steps after ``keep_through``, which a
@@ -30,9 +31,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from r2dist.config import Config
+from r2dist.config import LoggingConfig
 from r2dist.durable import write_atomic
-from r2dist.recipes import config_to_dict
 
 METRICS_FILE = "metrics.jsonl"
 RUN_ID_FILE = "wandb_run_id"
@@ -116,26 +116,33 @@ def _records(path: Path) -> tuple[list[dict[str, Any]], bool]:
 class Tracker:
     """Log scalars, images and tables of one run (a context manager; ``finish`` closes it).
 
+    ``run_config``: the resolved config as plain values, shown in wandb's run config.
     ``keep_through``: the step a resumed run continues after; later records in
     ``metrics.jsonl`` are from lost work and are dropped.
     """
 
-    def __init__(self, cfg: Config, output_dir: Path, keep_through: int | None = None) -> None:
+    def __init__(
+        self,
+        settings: LoggingConfig,
+        output_dir: Path,
+        run_config: Mapping[str, Any] | None = None,
+        keep_through: int | None = None,
+    ) -> None:
         self.output_dir = Path(output_dir)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         self._metrics = MetricsFile(self.output_dir / METRICS_FILE, keep_through)
         self._wandb: Any = None  # the module, only when imported
         self._run: Any = None
-        mode = os.environ.get("WANDB_MODE") or cfg.logging.wandb_mode
-        if cfg.logging.wandb and mode != "disabled":
-            self._start_wandb(cfg, mode)
+        mode = os.environ.get("WANDB_MODE") or settings.wandb_mode
+        if settings.wandb and mode != "disabled":
+            self._start_wandb(settings, dict(run_config or {}), mode)
 
     @property
     def wandb_run(self) -> Any:
         """The wandb run, or None when wandb is off."""
         return self._run
 
-    def _start_wandb(self, cfg: Config, mode: str) -> None:
+    def _start_wandb(self, settings: LoggingConfig, run_config: dict[str, Any], mode: str) -> None:
         import wandb
 
         id_path = self.output_dir / RUN_ID_FILE
@@ -146,10 +153,10 @@ class Tracker:
             id_path.write_text(run_id + "\n")
         self._wandb = wandb
         self._run = wandb.init(
-            project=cfg.logging.project,
-            name=cfg.logging.run_name or self.output_dir.resolve().name,
+            project=settings.project,
+            name=settings.run_name or self.output_dir.resolve().name,
             dir=str(self.output_dir),
-            config=config_to_dict(cfg),
+            config=run_config,
             id=run_id,
             resume="allow",
             mode=mode,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from r2dist.config import Config
 from r2dist.data.io import load_dataset
-from r2dist.recipes import save_config
+from r2dist.recipes import config_to_dict, save_config
 from r2dist.tracking.tracker import Tracker
 from r2dist.train.checkpoint import RunProgress, drop_after, write_json_atomic
 from r2dist.train.context import RunContext
@@ -50,7 +50,8 @@ def run(cfg: Config) -> dict:
 
         runtime = make_runtime(cfg, splits)
         try:
-            with Tracker(cfg, out, keep_through=start.resume_step) as tracker:
+            tracked = Tracker(cfg.logging, out, config_to_dict(cfg), keep_through=start.resume_step)
+            with tracked as tracker:
                 ctx = RunContext(cfg, out, runtime, tracker, progress, train, held_out, start.steps)
                 run_phases(ctx, start, init_model)
         finally:
