@@ -59,7 +59,7 @@ def train(cfg, world, runtime, steps: int = STEPS) -> dict:
     ctx = SimpleNamespace(cfg=cfg, train=world.train)
     queue = RolloutQueue(cfg, world.train, ws[0], 0, steps)
     metrics = [grpo_step(ctx, ws, step, queue)[0] for step in range(steps)]
-    return {"metrics": metrics, "weights": ws[2].weights() if cfg.runtime == "local" else ws[2].full_weights()}
+    return {"metrics": metrics, "weights": ws[2].full_state_dict()}
 
 
 def synchronous_by_hand(cfg, world, steps: int = STEPS) -> dict[str, torch.Tensor]:
@@ -74,8 +74,8 @@ def synchronous_by_hand(cfg, world, steps: int = STEPS) -> dict[str, torch.Tenso
         advantages = group_advantages(torch.as_tensor(scores.reward, dtype=torch.float32), G, "sample")
         batch = GRPOBatch("train", row_ids, [r.token_ids for r in responses])
         learner.grpo_update(batch, None, learner.logprobs(batch, reference=True), advantages)
-        rollout.load_weights(learner.weights(), version=step + 1)
-    return learner.weights()
+        rollout.load_weights(learner.sync_source(), version=step + 1)
+    return learner.full_state_dict()
 
 
 def assert_same_weights(a: dict, b: dict) -> None:

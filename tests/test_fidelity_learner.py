@@ -82,7 +82,7 @@ def test_policy_old_and_reference_logprobs_and_entropy_are_tempered(world):
 @pytest.mark.parametrize("backend", ["torch", "deepspeed"])
 def test_a_non_finite_gradient_norm_is_a_counted_skip(world, backend, monkeypatch):
     learner = make_learner(world, backend=backend)
-    before = {k: v.clone() for k, v in learner.weights().items()}
+    before = {k: v.clone() for k, v in learner.full_state_dict().items()}
     backward = learner.engine.backward
     # A finite loss whose gradients overflow: only the engine's norm check can see it.
     monkeypatch.setattr(learner.engine, "backward", lambda loss: backward(loss * math.inf))
@@ -91,7 +91,7 @@ def test_a_non_finite_gradient_norm_is_a_counted_skip(world, backend, monkeypatc
     assert learner.engine.current_lr() == pytest.approx(
         learner.spec.lr * lr_factor(learner.spec, 1)
     )
-    for name, value in learner.weights().items():
+    for name, value in learner.full_state_dict().items():
         torch.testing.assert_close(value, before[name], rtol=0, atol=0, msg=name)
 
 
@@ -114,7 +114,7 @@ def test_a_skipped_iteration_keeps_the_others_and_the_schedule(world, monkeypatc
         return (loss * math.nan if len(calls) == 1 else loss), parts
 
     old, ref = learner.logprobs(BATCH), learner.logprobs(BATCH, reference=True)
-    before = {k: v.clone() for k, v in learner.weights().items()}
+    before = {k: v.clone() for k, v in learner.full_state_dict().items()}
     monkeypatch.setattr(learner_module, "grpo_loss", first_loss_nan)
     stats = learner.grpo_update(BATCH, old, ref, ADVANTAGES)
     # Iteration 1 skipped, iteration 2 still stepped: two schedule steps of the four
@@ -124,15 +124,15 @@ def test_a_skipped_iteration_keeps_the_others_and_the_schedule(world, monkeypatc
     assert learner.engine.current_lr() == pytest.approx(
         learner.spec.lr * lr_factor(learner.spec, 2)
     )
-    assert any(not torch.equal(v, before[k]) for k, v in learner.weights().items())
+    assert any(not torch.equal(v, before[k]) for k, v in learner.full_state_dict().items())
 
 
 @pytest.mark.parametrize("backend", ["torch", "deepspeed"])
 def test_freeze_vision_trains_the_language_model_only(world, backend):
     learner = make_learner(world, stage="sft", backend=backend, model={"freeze_vision": True})
-    before = {k: v.clone() for k, v in learner.weights().items()}
+    before = {k: v.clone() for k, v in learner.full_state_dict().items()}
     learner.sft_step("train", IDS)
-    after = learner.weights()
+    after = learner.full_state_dict()
     vision = [k for k in before if k.startswith("model.visual.")]
     assert any(".merger." in k for k in vision) and any(".blocks." in k for k in vision)
     for name in vision:

@@ -53,7 +53,7 @@ def test_parked_learner_syncs_exports_and_saves_what_an_unparked_one_does(world,
     colocated.before_sync()  # a sync retried after a rollout worker restarted
     assert not parked(colocated)
     colocated.after_sync()
-    assert_same(colocated.weights(), plain.weights())
+    assert_same(colocated.full_state_dict(), plain.full_state_dict())
     assert not parked(colocated)
     colocated.after_sync()
     colocated.save(tmp_path / "parked")
@@ -66,4 +66,4 @@ def test_parked_learner_syncs_exports_and_saves_what_an_unparked_one_does(world,
     colocated.after_sync()
     a, b = colocated.sft_step("train", IDS), plain.sft_step("train", IDS)
     assert a.loss == b.loss and a.grad_norm == b.grad_norm
-    assert_same(colocated.weights(), plain.weights())
+    assert_same(colocated.full_state_dict(), plain.full_state_dict())

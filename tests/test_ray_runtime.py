@@ -65,7 +65,7 @@ def _train(learner) -> dict:
         old, ref = learner.logprobs(batch), learner.logprobs(batch, reference=True)
         out[name] = learner.grpo_update(batch, old, ref, torch.tensor(adv))
         out[name + "_logp"] = [t.clone() for t in old]
-    out["weights"] = learner.full_weights()
+    out["weights"] = learner.full_state_dict()
     return out
 
 
@@ -104,8 +104,8 @@ def test_two_zero3_ranks_train_like_one(one_rank, two_ranks):
 def test_sync_gives_every_rollout_worker_the_learner_weights_exactly(world, two_ranks):
     rollout = two_ranks.runtime.rollout(world.model)
     before = rollout.engine_weights(0)
-    assert rollout.load_weights(two_ranks.learner.weights(), version=1) == 1
-    learner = two_ranks.learner.full_weights()
+    assert rollout.load_weights(two_ranks.learner.sync_source(), version=1) == 1
+    learner = two_ranks.learner.full_state_dict()
     assert any(not torch.equal(before[k], v) for k, v in learner.items())  # the update moved them
     for worker in (0, 1):
         got = rollout.engine_weights(worker)
@@ -124,7 +124,7 @@ def test_a_killed_rollout_worker_is_restarted_and_resynced(two_ranks):
     ray.kill(rollout.actors[1], no_restart=False)
     assert rollout.generate("train", IDS, 2, params) == expected
     assert ray.get(rollout.actors[1].ping.remote()) == 1
-    learner = two_ranks.learner.full_weights()
+    learner = two_ranks.learner.full_state_dict()
     got = rollout.engine_weights(1)
     assert all(torch.equal(got[k], v) for k, v in learner.items())
 
@@ -194,7 +194,7 @@ def test_checkpoints_resume_across_runtimes(cluster, world, tmp_path, caplog):
     local.save(ckpt)
     mark_complete(ckpt, TrainerState("sft", 1, 1))
     expected = local.sft_step("train", IDS[1:5])
-    expected_weights = local.weights()
+    expected_weights = local.full_state_dict()
 
     runtime = RayRuntime(cfg, world.splits)
     same = runtime.learner("sft", ckpt)
@@ -202,7 +202,7 @@ def test_checkpoints_resume_across_runtimes(cluster, world, tmp_path, caplog):
     got = same.sft_step("train", IDS[1:5])
     assert got.loss == pytest.approx(expected.loss, rel=1e-6)
     assert got.grad_norm == pytest.approx(expected.grad_norm, rel=1e-5)
-    for key, value in same.full_weights().items():  # Adam's moments came along
+    for key, value in same.full_state_dict().items():  # Adam's moments came along
         torch.testing.assert_close(value, expected_weights[key], rtol=1e-5, atol=1e-7)
     runtime.shutdown()
 
@@ -215,11 +215,11 @@ def test_checkpoints_resume_across_runtimes(cluster, world, tmp_path, caplog):
     ckpt2 = tmp_path / "ray2"
     other.save(ckpt2)
     mark_complete(ckpt2, TrainerState("sft", 2, 2))
-    weights2 = other.full_weights()
+    weights2 = other.full_state_dict()
     runtime.shutdown()
 
     back = LocalRuntime(local_cfg, world.splits).learner("sft", ckpt2)
     back.load_state(ckpt2)
     assert "loading the weights only" in caplog.text
-    assert all(torch.equal(back.weights()[k], v) for k, v in weights2.items())
+    assert all(torch.equal(back.full_state_dict()[k], v) for k, v in weights2.items())
     assert back.engine.current_lr() == pytest.approx(local.engine.current_lr())

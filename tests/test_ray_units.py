@@ -125,3 +125,17 @@ def test_bucketed_broadcast_reproduces_the_sender_exactly():
     )
     assert sent[1] == expected and sent[2] > 1
     assert results[0] == results[1] == ("received", True, True)
+
+
+def test_weights_have_one_name_per_meaning():
+    """``full_state_dict``: the consolidated tensors, from every learner form;
+    ``sync_source``: what the controller hands a rollout's ``load_weights``, from
+    either runtime's learner (tensors in one process, a handle across processes)."""
+    from r2dist.runtime.actors import LearnerActor
+    from r2dist.runtime.learner_group import LearnerGroup
+    from r2dist.workers.learner import Learner
+
+    for cls in (Learner, LearnerActor, LearnerGroup):
+        assert callable(cls.full_state_dict) and not hasattr(cls, "weights"), cls
+    for cls in (Learner, LearnerGroup):
+        assert callable(cls.sync_source), cls

@@ -74,14 +74,14 @@ def test_colocated_transfer_hands_each_engine_its_ranks_copy_exactly(cluster, tm
         learner = runtime.learner("sft", model)
         rollout = runtime.rollout(model)
         learner.sft_step("train", ["s0", "s1", "s2", "s3"])
-        assert rollout.load_weights(learner.weights(), version=1) == 1
-        expected = learner.full_weights()
+        assert rollout.load_weights(learner.sync_source(), version=1) == 1
+        expected = learner.full_state_dict()
         for worker in (0, 1):
             got = rollout.engine_weights(worker)
             assert all(torch.equal(got[k], v) for k, v in expected.items()), worker
         learner.sft_step("train", ["s1", "s2", "s3", "s4"])  # the buffers are reused
-        rollout.load_weights(learner.weights(), version=2)
-        expected = learner.full_weights()
+        rollout.load_weights(learner.sync_source(), version=2)
+        expected = learner.full_state_dict()
         got = rollout.engine_weights(1)
         assert all(torch.equal(got[k], v) for k, v in expected.items())
         assert ray.get(rollout.actors[1].ping.remote()) == 2

@@ -521,7 +521,7 @@ def measure(cfg, splits, model_dir: Path, sizes: dict, phases: Phases, torch) ->
     learner_after = learner.logprobs(batch)
     nbytes = [0]
     with phases("sync"):
-        weights = learner.weights()
+        weights = learner.full_state_dict()
         nbytes[0] = sum(t.numel() * t.element_size() for t in weights.values())
         rollout.load_weights(weights, version=1)
         del weights

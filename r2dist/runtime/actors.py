@@ -202,8 +202,9 @@ class LearnerActor:
         faults.reached("learner.update")
         return self.learner.grpo_update(batch, _rows(old_logp), _rows(ref_logp), advantages)
 
-    def weights(self) -> dict[str, torch.Tensor] | None:
-        weights = self.learner.weights()  # every rank gathers; rank 0 returns
+    def full_state_dict(self) -> dict[str, torch.Tensor] | None:
+        """The consolidated weights from rank 0; None from the others (nothing to ship)."""
+        weights = self.learner.full_state_dict()  # every rank gathers; rank 0 returns
         return weights if self.rank == 0 else None
 
     def export(self, path: Path) -> None:

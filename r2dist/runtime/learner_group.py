@@ -68,7 +68,7 @@ class ShardedRows(Sequence):
 
 
 class WeightsHandle:
-    """What ``LearnerGroup.weights()`` returns: a marker, not tensors.
+    """What ``LearnerGroup.sync_source()`` returns: a marker, not tensors.
 
     Given to ``RolloutGroup.load_weights`` it runs the weight transfer from the
     learner ranks to the rollout workers (``r2dist.sync``: the weights never pass
@@ -80,7 +80,7 @@ class WeightsHandle:
         self.learners = learners
 
     def materialize(self) -> dict[str, torch.Tensor]:
-        return self.learners.full_weights()
+        return self.learners.full_state_dict()
 
 
 class LearnerGroup:
@@ -152,12 +152,14 @@ class LearnerGroup:
         args = [_as_refs(old_logp), _as_refs(ref_logp), ray.put(advantages)]
         return self._call("grpo_update", self._batch_ref(batch), *args)[0]
 
-    def weights(self) -> WeightsHandle:
+    def sync_source(self) -> WeightsHandle:
+        """What the controller hands ``RolloutGroup.load_weights``: the ranks send the
+        weights themselves (``Learner.sync_source`` is the tensors, in one process)."""
         return WeightsHandle(self)
 
-    def full_weights(self) -> dict[str, torch.Tensor]:
+    def full_state_dict(self) -> dict[str, torch.Tensor]:
         """The consolidated weights in the driver (every rank gathers; rank 0 sends)."""
-        return self._call("weights")[0]
+        return self._call("full_state_dict")[0]
 
     def export(self, path: Path) -> None:
         self._call("export", path)

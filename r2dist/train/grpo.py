@@ -51,7 +51,7 @@ def grpo_step(
         with timer("update"):
             stats = learner.grpo_update(batch, old_logp, ref_logp, advantages)
         with timer("sync"):
-            rollout.load_weights(learner.weights(), version=step + 1)
+            rollout.load_weights(learner.sync_source(), version=step + 1)
     metrics = step_metrics(cfg, stats, scores, rewards, responses, timer, learner.skipped_steps)
     metrics.update(async_metrics(step, sampled, timer, queue.dropped))
     metrics.update(reward.metrics())

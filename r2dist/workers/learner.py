@@ -390,15 +390,20 @@ class Learner:
 
     # ----------------------------------------------------------------- weights and state
 
-    def weights(self) -> dict[str, torch.Tensor]:
+    def full_state_dict(self) -> dict[str, torch.Tensor]:
         """Consolidated weights on rank 0 (``{}`` on the others under ZeRO-3), for
         export and for an in-process rollout engine."""
         self._unpark()
         return self.engine.full_state_dict()
 
+    def sync_source(self) -> dict[str, torch.Tensor]:
+        """What the controller hands ``load_weights`` of the rollout (``grpo_step``'s sync):
+        in one process, the tensors themselves (``LearnerGroup.sync_source`` is a handle)."""
+        return self.full_state_dict()
+
     def export(self, path: Path) -> None:
         """The HF model + processor, reloadable with ``from_pretrained``; rank 0 writes."""
-        weights = self.weights()  # collective under ZeRO-3: every rank joins, rank 0 holds
+        weights = self.full_state_dict()  # collective under ZeRO-3: every rank joins, rank 0 holds
         if self.rank != 0:
             return
         path.mkdir(parents=True, exist_ok=True)
