@@ -56,7 +56,7 @@ def imports(source: str, package: Path) -> list[tuple[int, str]]:
         else:
             continue
         found += [(node.lineno, n.removeprefix("r2dist.")) for n in names if n.startswith("r2dist.")]
-    return found
+    return sorted(set(found))
 
 
 def violations(package: Path, rules: Rules) -> list[str]:

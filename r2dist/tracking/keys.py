@@ -64,6 +64,9 @@ PERF_TOKENS_PER_S = "perf/tokens_per_s"
 PERF_MAX_MEMORY_ALLOCATED_GB = "perf/max_memory_allocated_gb"
 PERF_MAX_MEMORY_RESERVED_GB = "perf/max_memory_reserved_gb"
 
+# Evaluation records are ``flatten_eval`` of metrics.json; the names read back by name:
+EVAL_VALID_RATE = "eval/valid_rate"  # in every evaluation's record (its L2 only with valid answers)
+
 # Media.
 SAMPLES_TABLE = "samples/responses"
 BEV_PLOTS = "eval/bev"
