@@ -150,6 +150,13 @@ def test_metric_keys() -> None:
     assert keys.eval_key("uniad", "l2_3s") == "eval/uniad/l2_3s"
     with pytest.raises(KeyError, match="reward/x"):
         keys.reward_mean("reward/x")  # a name, not a path
+    # docs/gpu.md names the learner's peaks per phase; the old wait names are gone.
+    peak = keys.of_phase(keys.PERF_MAX_MEMORY_ALLOCATED_GB, "update")
+    assert peak == "perf/max_memory_allocated_gb/update"
+    with pytest.raises(KeyError, match="not an identifier"):
+        keys.of_phase(keys.PERF_MAX_MEMORY_RESERVED_GB, "a/b")
+    with pytest.raises(KeyError, match="unknown timing phase 'rollout_wait'"):
+        keys.timing("rollout_wait")
 
 
 def test_flatten_eval() -> None:
