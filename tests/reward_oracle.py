@@ -14,8 +14,6 @@ import math
 from collections.abc import Sequence
 
 from r2dist.config import RewardConfig
-from r2dist.data.schema import NUM_WAYPOINTS as N
-from r2dist.data.schema import WAYPOINT_DT as DT
 from r2dist.driving.answer import (
     ANSWER_CLOSE,
     ANSWER_OPEN,
@@ -26,6 +24,8 @@ from r2dist.driving.answer import (
     THINK_OPEN,
     WHITESPACE,
 )
+from r2dist.driving.kinematics import NUM_WAYPOINTS as N
+from r2dist.driving.kinematics import WAYPOINT_DT as DT
 
 Point = tuple[float, float]
 _DIGITS = "0123456789"

@@ -21,7 +21,7 @@ from typing import Any
 
 from r2dist.config import RewardConfig
 from r2dist.data.io import DatasetError, iter_jsonl, load_dataset
-from r2dist.data.schema import NUM_WAYPOINTS
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 from r2dist.driving.metrics import PROTOCOLS
 from r2dist.evaluation import evaluate, format_table, write_report
 

@@ -12,8 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
+from r2dist.data.schema import EgoState, Sample
 from r2dist.driving.answer import ANSWER_CLOSE, ANSWER_OPEN, THINK_CLOSE, THINK_OPEN
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 
 PROMPT_STYLES = ("paper", "brief")
 COT_STYLES = (

@@ -12,9 +12,6 @@ from typing import Any
 
 import numpy as np
 
-NUM_WAYPOINTS = 6
-WAYPOINT_DT = 0.5  # seconds between future waypoints: 0.5 ... 3.0 s
-
 
 @dataclass(frozen=True)
 class EgoState:

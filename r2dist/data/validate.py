@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from r2dist.data.confine import relative_problem
-from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
+from r2dist.data.schema import EgoState, Sample
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 
 ORIGIN_TOL = 1e-6  # the current state must sit at the origin with heading 0
 # Physical bounds: beyond them a value is a unit or frame error (a global map

@@ -29,7 +29,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from r2dist.data.schema import NUM_WAYPOINTS
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 
 MAX_ABS = 1000.0  # metres; larger values are not a plan
 STRICT_BODY_MAX = 1024  # characters between the answer tags for a strict answer

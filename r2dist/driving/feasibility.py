@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from r2dist.data.schema import WAYPOINT_DT
 from r2dist.driving import kinematics as kin
+from r2dist.driving.kinematics import WAYPOINT_DT
 from r2dist.driving.vehicle import DELTA_MAX, MU, G
 
 CHECKS = ("lateral_accel", "turning_radius", "jerk")

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from r2dist.data.schema import WAYPOINT_DT
+# The trajectory every stage speaks: N future waypoints, dt apart (0.5 ... 3.0 s). Driving
+# owns them: ``r2dist.data`` imports them from here, never the other way round.
+NUM_WAYPOINTS = 6
+WAYPOINT_DT = 0.5  # seconds between future waypoints
 
 _TWO_PI = 2.0 * np.pi
 

@@ -22,9 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from r2dist.data.schema import NUM_WAYPOINTS
 from r2dist.driving.boxes import boxes_overlap
-from r2dist.driving.kinematics import headings
+from r2dist.driving.kinematics import NUM_WAYPOINTS, headings
 from r2dist.driving.vehicle import NUSCENES_EGO, EgoBox
 
 PROTOCOLS = ("stp3", "uniad", "autodrive_r2")

@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from r2dist.config import RewardConfig
-from r2dist.data.schema import NUM_WAYPOINTS, Sample
+from r2dist.data.schema import Sample
 from r2dist.driving.answer import MAX_ABS, parse_responses
 from r2dist.driving.feasibility import CHECKS, FeasibilityLimits, violations
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 from r2dist.driving.metrics import (
     COLLISION_PROTOCOLS,
     HORIZONS,

@@ -23,8 +23,9 @@ from typing import Any
 import numpy as np
 
 from r2dist.config import RewardConfig
-from r2dist.data.schema import NUM_WAYPOINTS, Sample
+from r2dist.data.schema import Sample
 from r2dist.driving.answer import parse_responses
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.physics import check_reward_config, score_batch
 

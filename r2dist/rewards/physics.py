@@ -25,9 +25,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from r2dist.config import RewardConfig
-from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.driving import kinematics as kin
 from r2dist.driving.answer import parse_responses
+from r2dist.driving.kinematics import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.terms import PENALTY, TERMS, Kinematics, weights_of
 

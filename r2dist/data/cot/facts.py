@@ -15,7 +15,8 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from r2dist.data.prompts import cues
-from r2dist.data.schema import WAYPOINT_DT, Sample
+from r2dist.data.schema import Sample
+from r2dist.driving.kinematics import WAYPOINT_DT
 from r2dist.driving.vehicle import ego_box
 
 HORIZON_S = 3.0

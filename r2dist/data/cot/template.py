@@ -21,7 +21,8 @@ from r2dist.data.cot.facts import (
     scene,
 )
 from r2dist.data.prompts import fmt, format_waypoints
-from r2dist.data.schema import WAYPOINT_DT, Sample
+from r2dist.data.schema import Sample
+from r2dist.driving.kinematics import WAYPOINT_DT
 
 TEMPLATE_STYLES = (
     "full", "brief", "no_structure", "no_reflection", "brief_no_structure", "brief_no_reflection",

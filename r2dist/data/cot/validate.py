@@ -50,8 +50,9 @@ from r2dist.data.cot.facts import (
     scene,
 )
 from r2dist.data.prompts import fmt
-from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT, Sample
+from r2dist.data.schema import Sample
 from r2dist.driving.answer import strict_response
+from r2dist.driving.kinematics import NUM_WAYPOINTS, WAYPOINT_DT
 
 NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _NUM_RE = re.compile(NUM)

@@ -30,7 +30,8 @@ from r2dist.data.nuscenes.tables import (
     load_tables,
     scene_samples,
 )
-from r2dist.data.schema import NUM_WAYPOINTS, EgoState, Sample
+from r2dist.data.schema import EgoState, Sample
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 from r2dist.driving.vehicle import EGO_BOX_KEY, NUSCENES_EGO
 
 IMAGE_CHANNEL = "CAM_FRONT"

@@ -15,13 +15,14 @@ import numpy as np
 from PIL import Image
 
 from r2dist.data.io import DatasetWriter
-from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT, EgoState, Sample
+from r2dist.data.schema import EgoState, Sample
 from r2dist.data.synthetic.planner import find_lead, pedestrian_on_crosswalk
 from r2dist.data.synthetic.render import Camera, render
 from r2dist.data.synthetic.scenarios import BUILDERS, KINDS, accept
 from r2dist.data.synthetic.sim import Trace, simulate
 from r2dist.data.synthetic.vehicle import EGO_LENGTH, EGO_WIDTH, FRONT, State
 from r2dist.data.synthetic.world import CROSSWALK_HALF, Scene
+from r2dist.driving.kinematics import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.driving.vehicle import EGO_BOX_KEY
 
 GENERATOR_VERSION = 1  # bump when the output for a given seed changes
