@@ -11,15 +11,17 @@ what is allowed.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import functools
 import math
+import os
 import re
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from r2dist.config import Config
+from r2dist.config import Config, RayConfig, TinyModelConfig
 
 STAGES = ("sft", "grpo")  # the order a run trains them in: GRPO starts from SFT's model
 _CUSTOM_RE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
@@ -282,6 +284,174 @@ def _async_problems(cfg: Config) -> Iterator[Problem]:
         )
 
 
+@dataclass(frozen=True)
+class Inert:
+    """A knob no code path reads while ``when(cfg)`` holds: set away from its default
+    there, it is refused rather than silently ignored. ``condition`` names the setting,
+    ``why`` says what would have read it."""
+
+    key: str
+    when: Callable[[Config], bool]
+    condition: str
+    why: str
+
+
+def _local(cfg: Config) -> bool:
+    return cfg.runtime == "local"
+
+
+def _local_not_vllm(cfg: Config) -> bool:
+    return cfg.runtime == "local" and cfg.rollout.engine != "vllm"
+
+
+def _hf_engine(cfg: Config) -> bool:
+    """The HF engine, outside a rehearsal (which swaps vLLM for it on purpose, keeping the
+    GPU recipe's engine settings for the real run)."""
+    return cfg.rollout.engine == "hf" and not cfg.rehearsal
+
+
+_LOCAL = "with runtime=local"
+_RAY_ONLY = "only the Ray runtime reads it, to place and supervise actors"
+# Read under runtime=local with rollout.engine=vllm too: the in-process weight sync's
+# buckets, and the GPU a sweep trial reserves for its engine (r2dist.sweep.runner).
+_RAY_AND_LOCAL_VLLM = ("sync_bucket_mb", "num_gpus_per_learner")
+
+INERT: tuple[Inert, ...] = (
+    Inert("rollout.num_workers", _local, _LOCAL, "one rollout worker runs in this process"),
+    Inert("reward.num_workers", _local, _LOCAL, "rewards are scored in this process, no pool"),
+    Inert("reward.timeout_s", _local, _LOCAL, "only the Ray reward pool waits on its actors"),
+    *(
+        Inert(f"ray.{f.name}", _local, _LOCAL, _RAY_ONLY)
+        for f in dataclasses.fields(RayConfig)
+        if f.name not in _RAY_AND_LOCAL_VLLM
+    ),
+    *(
+        Inert(
+            f"ray.{name}",
+            _local_not_vllm,
+            "with runtime=local and rollout.engine=hf",
+            "only the Ray runtime and the vLLM engine read it",
+        )
+        for name in _RAY_AND_LOCAL_VLLM
+    ),
+    Inert(
+        "learner.zero_stage",
+        lambda c: c.learner.backend == "torch",
+        "with learner.backend=torch",
+        "only DeepSpeed shards with ZeRO",
+    ),
+    Inert(
+        "learner.offload_optimizer",
+        lambda c: c.learner.backend == "torch",
+        "with learner.backend=torch",
+        "only DeepSpeed offloads the optimizer state",
+    ),
+    Inert(
+        "rollout.tensor_parallel_size",
+        _hf_engine,
+        "with rollout.engine=hf",
+        "only vLLM splits an engine over GPUs",
+    ),
+    Inert(
+        "rollout.gpu_memory_utilization",
+        _hf_engine,
+        "with rollout.engine=hf",
+        "only vLLM reserves a share of GPU memory",
+    ),
+    *(
+        Inert(
+            f"data.{name}",
+            lambda c: c.data.source == "synthetic" and not c.rehearsal,
+            "with data.source=synthetic",
+            "the sets are generated into data.cache_dir",
+        )
+        for name in ("train_path", "eval_path")
+    ),
+    Inert(
+        "data.cache_dir",
+        lambda c: c.data.source == "disk",
+        "with data.source=disk",
+        "only generated sets are cached",
+    ),
+    *(
+        Inert(
+            f"model.tiny.{f.name}",
+            lambda c: c.model.name_or_path != "tiny",
+            "unless model.name_or_path=tiny",
+            "only the built-in random model is built from it",
+        )
+        for f in dataclasses.fields(TinyModelConfig)
+    ),
+    *(
+        Inert(
+            f"algorithm.{name}",
+            lambda c: c.algorithm.kl_coef == 0,
+            "with algorithm.kl_coef=0",
+            "no reference model is loaded and there is no KL term",
+        )
+        for name in ("kl_estimator", "kl_clamp")
+    ),
+    Inert(
+        "algorithm.norm_length",
+        lambda c: c.algorithm.loss_agg != "seq-mean-token-sum-norm",
+        "unless algorithm.loss_agg=seq-mean-token-sum-norm",
+        "no other aggregation normalises by a length",
+    ),
+    Inert(
+        "algorithm.behaviour_weight_cap",
+        lambda c: c.algorithm.max_staleness == 0,
+        "with algorithm.max_staleness=0",
+        "only stale batches carry behaviour log-probs to weight by",
+    ),
+    Inert(
+        "reward.neg_floor",
+        lambda c: c.reward.transform != "neg",
+        "unless reward.transform=neg",
+        "inv and exp floor an unparseable answer at 0",
+    ),
+)
+
+
+def _is_default(key: str, value: Any, default: Any) -> bool:
+    """Whether ``value`` is ``default``; a path default also in the absolute form that
+    ``r2dist.recipes.absolute_paths`` gives it (``~`` expanded)."""
+    if value == default:
+        return True
+    return (
+        isinstance(default, str)
+        and default.startswith("~")
+        and value == os.path.normpath(os.path.expanduser(default))
+    )
+
+
+@functools.cache
+def _defaults(rehearsal: bool) -> Config:
+    """The schema's defaults; with ``rehearsal``, the rehearsal layer's values too (it sets
+    ``ray.address`` for any recipe, a local one included)."""
+    from omegaconf import OmegaConf
+
+    from r2dist.rehearsal import REHEARSAL_LAYER
+
+    base = OmegaConf.structured(Config)
+    merged = OmegaConf.merge(base, REHEARSAL_LAYER) if rehearsal else base
+    result = OmegaConf.to_object(merged)
+    assert isinstance(result, Config)
+    return result
+
+
+def _inert_problems(cfg: Config) -> Iterator[Problem]:
+    """Knobs set away from their default where nothing reads them (issue 22, item 3)."""
+    defaults = _defaults(cfg.rehearsal)
+    for knob in INERT:
+        value, default = lookup(cfg, knob.key), lookup(defaults, knob.key)
+        if knob.when(cfg) and not _is_default(knob.key, value, default):
+            yield Problem(
+                knob.key,
+                message=f"does nothing {knob.condition} ({knob.why}); got {shown(value)}, "
+                f"leave it at {shown(default)}",
+            )
+
+
 def _reward_varies(cfg: Config) -> bool:
     """Whether some built-in reward term is on (an unknown term is reported elsewhere)."""
     from r2dist.rewards.terms import TERMS
@@ -324,6 +494,7 @@ def problems(cfg: Config) -> Iterator[Problem]:
     yield from _rule_problems(cfg)
     yield from _async_problems(cfg)
     yield from _library_problems(cfg)
+    yield from _inert_problems(cfg)
 
 
 def validate(cfg: Config, origin: Mapping[str, str] | None = None) -> Config:

@@ -41,17 +41,19 @@ def test_local_paths_are_absolute_from_the_launch_directory(elsewhere: Path) -> 
         "local",
         [
             "output_dir=runs/a",
+            "data.source=disk",
             "data.train_path=data/train",
             "data.eval_path=~/val",
-            "data.cache_dir=../cache",
             "resume=runs/a/checkpoints/step_4",
         ],
     )
     assert cfg.output_dir == str(elsewhere / "runs" / "a")
     assert cfg.data.train_path == str(elsewhere / "data" / "train")
     assert cfg.data.eval_path == os.path.join(os.path.expanduser("~"), "val")
-    assert cfg.data.cache_dir == str(elsewhere.parent / "cache")
     assert cfg.resume == str(elsewhere / "runs" / "a" / "checkpoints" / "step_4")
+    # data.cache_dir is read for generated sets only (r2dist.validate.INERT)
+    cached = load_config("local", ["data.cache_dir=../cache"])
+    assert cached.data.cache_dir == str(elsewhere.parent / "cache")
 
 
 def test_the_default_cache_dir_has_its_home_expanded(elsewhere: Path) -> None:
