@@ -1,7 +1,8 @@
 """The r2dist command line: ``python -m r2dist.launch recipe=NAME_OR_PATH [key=value ...]``.
 
 Resolves the recipe and overrides into one ``Config``, checks every value
-(``r2dist.validate``) and runs the stages, which save it as
+(``r2dist.validate``) and every path and function it names (``r2dist.names``),
+``--dry-run`` included, and runs the stages, which save it as
 ``OUTPUT_DIR/config.yaml``. Configuration mistakes, output directories or
 checkpoints a run cannot use safely, and a learner rank lost under runtime=ray
 (``LearnerGroupError``: rerun with resume=auto) end with one ``error:`` line and
@@ -79,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         recipe, overrides, dry_run = _split(args)
-        cfg = load_config(recipe, overrides)
+        cfg = load_config(recipe, overrides, resolve_names=True)
         if dry_run:
             print(config_text(cfg), end="")
             return 0

@@ -59,8 +59,12 @@ def available_recipes() -> list[str]:
     return sorted(names)
 
 
-def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
-    """Resolve ``recipe`` (a name or a YAML path), its ``extends`` chain and ``overrides``."""
+def load_config(recipe: str, overrides: Sequence[str] = (), resolve_names: bool = False) -> Config:
+    """Resolve ``recipe`` (a name or a YAML path), its ``extends`` chain and ``overrides``.
+
+    ``resolve_names``: the run is about to start here, so every path and function the
+    config names must resolve now (``r2dist.names``), not later in a worker.
+    """
     cfg = OmegaConf.structured(Config)
     origin: dict[str, str] = {}
     chain, given = _recipe_chain(recipe), list(_override_layers(overrides))
@@ -77,7 +81,7 @@ def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
         problem = str(exc).splitlines()[0]
         raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
     assert isinstance(result, Config)
-    return validate(_with_term_weights(absolute_paths(result)), origin)
+    return validate(_with_term_weights(absolute_paths(result)), origin, resolve_names)
 
 
 def _with_term_weights(cfg: Config) -> Config:

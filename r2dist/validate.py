@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import itertools
 import math
 import os
 import re
@@ -497,12 +498,21 @@ def problems(cfg: Config) -> Iterator[Problem]:
     yield from _inert_problems(cfg)
 
 
-def validate(cfg: Config, origin: Mapping[str, str] | None = None) -> Config:
+def validate(
+    cfg: Config, origin: Mapping[str, str] | None = None, resolve_names: bool = False
+) -> Config:
     """Return ``cfg`` if every value is allowed, else raise RecipeError for the first problem.
 
     ``origin`` maps a dotted key to where it was set (a recipe file, an override).
+    ``resolve_names``: also look up every path and function it names (``r2dist.names``),
+    once its values are known to be allowed.
     """
-    for problem in problems(cfg):
+    found = problems(cfg)
+    if resolve_names:
+        from r2dist.names import name_problems
+
+        found = itertools.chain(found, name_problems(cfg))
+    for problem in found:
         raise RecipeError(describe(problem, (origin or {}).get(problem.key, "the defaults")))
     return cfg
 

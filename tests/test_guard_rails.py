@@ -849,9 +849,10 @@ def test_resume_path_that_cannot_be_honoured_is_one_line(
     args = ["recipe=smoke", f"output_dir={out}", f"data.cache_dir={cache}"]
     if case == "not a checkpoint":
         (ckpt / COMPLETE).unlink()
-        expected = (
-            f"error: resume={ckpt}: {ckpt} is not a complete checkpoint (a step_<N> directory "
-            f"with a {COMPLETE} file)"
+        expected = (  # refused at load (r2dist.names), before the run plans its start
+            f"error: key 'resume' in override 'resume={ckpt}': {ckpt} is not a complete "
+            f"checkpoint (a step_<N> directory with a {COMPLETE} file); expected 'auto', 'none' "
+            "or a checkpoint directory"
         )
     elif case == "stage not trained":
         args.append("stages=[sft]")
@@ -871,12 +872,13 @@ def test_a_missing_start_model_and_kl_reference_is_one_line_before_any_work(
 ):
     missing = tmp_path / "outputs" / "sft_7b" / "models" / "sft"  # sft_7b was never run
     out = tmp_path / "grpo"
-    rc, lines = cli(capsys, "recipe=grpo_7b", f"output_dir={out}", f"model.name_or_path={missing}")
+    given = f"model.name_or_path={missing}"
+    rc, lines = cli(capsys, "recipe=grpo_7b", f"output_dir={out}", given)
     assert (rc, lines) == (
         2,
         [
-            f"error: model.name_or_path {missing} does not exist (the start model and GRPO's KL "
-            "reference); train it first or point model.name_or_path at a model directory or hub id"
+            f"error: key 'model.name_or_path' in override '{given}': {missing} does not exist "
+            "(the start model: train it first); expected 'tiny', a model directory or a hub id"
         ],
     )
     assert not out.exists()

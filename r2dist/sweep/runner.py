@@ -52,7 +52,8 @@ def run_trial(config: dict) -> None:
     cpus = tune.get_context().get_trial_resources().required_resources.get("CPU", 1)
     torch.set_num_threads(max(1, int(cpus)))
     spec = config["run"]
-    summary = run(load_config(spec["recipe"], list(spec["overrides"])))
+    # Names resolve at the trial's start: a run it continues from has written its model.
+    summary = run(load_config(spec["recipe"], list(spec["overrides"]), resolve_names=True))
     tune.report({"stages_evaluated": len(summary["stages"]), "torch_threads": torch.get_num_threads()})
 
 
