@@ -5,13 +5,17 @@ Written independently of the vectorised path, so it lives with the tests and not
 the package: the answer text is read by a small hand tokenizer instead of regexes,
 and the kinematics are loops over waypoints with ``math``. The grammar and formulas
 are those documented in ``r2dist.driving.answer``, ``r2dist.rewards.physics`` and
-``r2dist.rewards.terms``; only the four physics terms are written out here.
+``r2dist.rewards.terms``. The term list and default weights are the registry's
+(``TERMS``); the formulas of the paper's four terms are written out here, and a term
+registered since is taken from its own function (its own test checks it).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+
+import numpy as np
 
 from r2dist.config import RewardConfig
 from r2dist.driving.answer import (
@@ -26,6 +30,8 @@ from r2dist.driving.answer import (
 )
 from r2dist.driving.kinematics import NUM_WAYPOINTS as N
 from r2dist.driving.kinematics import WAYPOINT_DT as DT
+from r2dist.rewards.physics import kinematics
+from r2dist.rewards.terms import PENALTY, TERMS
 
 Point = tuple[float, float]
 _DIGITS = "0123456789"
@@ -166,7 +172,8 @@ def _kinematics(pts: Sequence[Point], cfg: RewardConfig) -> tuple[list[float], l
 
 
 def terms_one(pred: Sequence[Point], gt: Sequence[Point], v0: float, cfg: RewardConfig) -> dict:
-    """pos, ste, vel, tem of one trajectory."""
+    """Every registered term of one trajectory: the four written out here, the rest from
+    their registered functions."""
     v, ang = _kinematics(pred, cfg)
     v_gt, ang_gt = _kinematics(gt, cfg)
     r_pos = sum((p[0] - g[0]) ** 2 + (p[1] - g[1]) ** 2 for p, g in zip(pred, gt, strict=True)) / N
@@ -174,18 +181,24 @@ def terms_one(pred: Sequence[Point], gt: Sequence[Point], v0: float, cfg: Reward
     r_vel = sum((a - b) ** 2 for a, b in zip(v, v_gt, strict=True)) / N
     d_ang = sum(wrap(ang[k] - (ang[k - 1] if k else 0.0)) ** 2 for k in range(N)) / N
     d_v = sum((v[k] - (v[k - 1] if k else v0)) ** 2 for k in range(N)) / N
-    return {"pos": r_pos, "ste": r_ste, "vel": r_vel, "tem": d_ang + d_v}
+    written = {"pos": r_pos, "ste": r_ste, "vel": r_vel, "tem": d_ang + d_v}
+    if set(TERMS) <= set(written):
+        return {name: written[name] for name in TERMS}
+    k = kinematics(np.array([pred]), np.array([gt]), np.array([v0]), cfg)
+    return {
+        name: written[name] if name in written else float(TERMS[name].fn(k)[0]) for name in TERMS
+    }
 
 
 def score_one(text: str, target: Sequence[Point], v0: float, cfg: RewardConfig) -> dict:
     """All reward fields of one response (the keys of ``RewardBatch.rows()``)."""
-    weights = {"pos": 1.0, "ste": 1.0, "vel": 1.0, "tem": 1.0, **cfg.weights}
+    weights = {name: t.weight for name, t in TERMS.items()} | cfg.weights
     gt = [(float(x), float(y)) for x, y in target]
     pred = parse_one(text, strict=False)
     floor = cfg.neg_floor if cfg.transform == "neg" else 0.0
     if pred is None:
         row = {"valid": False, "format": 0.0, "r_acc": floor}
-        row.update(dict.fromkeys(("pos", "ste", "vel", "tem", "penalty")))
+        row.update(dict.fromkeys((*TERMS, PENALTY)))
     else:
         terms = terms_one(pred, gt, float(v0), cfg)
         p = 0.0
@@ -199,6 +212,6 @@ def score_one(text: str, target: Sequence[Point], v0: float, cfg: RewardConfig) 
         else:
             r_acc = max(-p, cfg.neg_floor)
         fmt = 1.0 if parse_one(text, strict=True) is not None else 0.0
-        row = {"valid": True, "format": fmt, "r_acc": r_acc, **terms, "penalty": p}
+        row = {"valid": True, "format": fmt, "r_acc": r_acc, **terms, PENALTY: p}
     row["total"] = row["r_acc"] + (row["format"] if cfg.use_format else 0.0)
     return row

@@ -19,6 +19,7 @@ from r2dist.config import RewardConfig
 from r2dist.data.io import load_dataset
 from r2dist.data.prompts import format_response
 from r2dist.evaluation import evaluate, format_table, write_report
+from r2dist.rewards.terms import PENALTY, TERMS
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOL = ROOT / "tools" / "evaluate.py"
@@ -152,9 +153,8 @@ def test_tool_writes_per_sample_rows_and_plots(tool_run) -> None:
     assert rows[0]["collision"] == [False] * 5 + [True] and rows[0]["total"] == 2.0
     assert rows[1]["l2"] == pytest.approx((0.5 * K).tolist())
     assert rows[2] == {
-        "id": "s2", "valid": False, "format": 0.0, "pos": None, "ste": None,
-        "vel": None, "tem": None, "penalty": None, "r_acc": 0.0, "total": 0.0,
-        "l2": None, "collision": None,
+        "id": "s2", "valid": False, "format": 0.0, **dict.fromkeys((*TERMS, PENALTY)),
+        "r_acc": 0.0, "total": 0.0, "l2": None, "collision": None,
     }  # fmt: skip
     for name in ("l2_horizon.png", "bev_worst_01.png", "bev_worst_02.png"):
         assert (out / name).stat().st_size > 1000
@@ -210,7 +210,8 @@ def test_no_valid_answer_gives_nulls_not_nan(samples, tmp_path: Path) -> None:
     m = result.metrics
     assert m["num_valid"] == 0 and m["valid_rate"] == 0.0
     assert set(m["stp3"].values()) == {None} and set(m["autodrive_r2"].values()) == {None}
-    assert set(m["feasibility"].values()) == {None} and m["reward"]["pos"] is None
+    assert set(m["feasibility"].values()) == {None}
+    assert all(m["reward"][name] is None for name in (*TERMS, PENALTY))
     assert m["reward"]["total"] == 0.0
     write_report(result, samples, tmp_path)  # allow_nan=False: raises on any NaN
     assert "-" in format_table(m)

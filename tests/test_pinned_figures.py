@@ -14,6 +14,7 @@ from r2dist.config import RewardConfig
 from r2dist.data.schema import EgoState, Sample
 from r2dist.evaluation import evaluate
 from r2dist.rewards import score_batch
+from r2dist.rewards.terms import TERMS
 
 K = np.arange(1, 7, dtype=np.float64)
 
@@ -99,8 +100,12 @@ def _flat(value, prefix: str = "") -> dict[str, object]:
 
 
 def _assert_same(got, want) -> None:
+    """Every pinned figure unmoved; the only new fields are terms registered since (their
+    names come from the registry, ``TERMS``: a term with a default weight of 0 moves nothing)."""
     got, want = _flat(got), _flat(want)
-    assert sorted(got) == sorted(want)
+    assert set(want) <= set(got), sorted(set(want) - set(got))
+    new = sorted(k for k in set(got) - set(want) if k.rsplit("/", 1)[-1] not in TERMS)
+    assert not new, new
     for k, w in want.items():
         g = got[k]
         if isinstance(w, float) and not isinstance(g, bool):

@@ -27,8 +27,10 @@ from r2dist.recipes import (
     load_config,
     save_config,
 )
+from r2dist.rewards.terms import TERMS
 from r2dist.validate import RANGES, choices
 
+DEFAULT_WEIGHTS = {name: t.weight for name, t in TERMS.items()}  # every term, from the registry
 RECIPES = Path(r2dist.__file__).resolve().parent.parent / "recipes"
 ALL_YAML = sorted(  # recipes/sweeps/ holds sweep files (tests/test_sweep.py), not recipes
     p for p in RECIPES.rglob("*") if p.suffix in (".yaml", ".yml") and p.parent.name != SWEEPS_DIR
@@ -162,8 +164,7 @@ def test_empty_recipe_gives_the_schema_defaults(recipe_dir: Path) -> None:
     # The defaults, with their local paths (output_dir, data.cache_dir) made absolute
     # and every reward term's default weight written out.
     defaults = absolute_paths(Config())
-    weights = {"pos": 1.0, "ste": 1.0, "vel": 1.0, "tem": 1.0}
-    reward = dataclasses.replace(defaults.reward, weights=weights)
+    reward = dataclasses.replace(defaults.reward, weights=DEFAULT_WEIGHTS)
     assert load_config("empty") == dataclasses.replace(defaults, reward=reward)
     assert load_config("empty").output_dir == str(Path.cwd() / Config().output_dir)
 
@@ -175,7 +176,7 @@ def test_extends_chain_in_a_user_directory(recipe_dir: Path) -> None:
     cfg = load_config("abl/top")
     assert (cfg.grpo.steps, cfg.reward.weights, cfg.sft.steps, cfg.data.decimals) == (
         7,
-        {"pos": 1.0, "ste": 1.0, "vel": 1.0, "tem": 0.0},
+        DEFAULT_WEIGHTS | {"tem": 0.0},
         4,
         1,
     )
@@ -227,7 +228,8 @@ def test_a_retired_reward_key_names_its_replacement(override: str, new_key: str)
 
 
 def test_an_unknown_reward_term_names_the_known_ones() -> None:
-    with pytest.raises(RecipeError, match="key 'reward.weights.jerk' in override .*known: pos"):
+    known = re.escape(f"known: {', '.join(TERMS)}")
+    with pytest.raises(RecipeError, match=f"key 'reward.weights.jerk' in override .*{known}"):
         load_config("smoke", ["reward.weights.jerk=1"])
 
 

@@ -64,7 +64,19 @@ def kinematics(pred: np.ndarray, gt: np.ndarray, v0: np.ndarray, cfg: RewardConf
     v_both = kin.speeds(both, WAYPOINT_DT)
     ang_both = _angles(both, cfg)
     v0 = np.asarray(v0, dtype=np.float64).reshape(b)
-    return Kinematics(pred, gt, v0, v_both[:b], v_both[b:], ang_both[:b], ang_both[b:])
+    a_both = kin.longitudinal_accel(both, np.concatenate([v0, v0]), WAYPOINT_DT)
+    return Kinematics(
+        pred,
+        gt,
+        v0,
+        v_both[:b],
+        v_both[b:],
+        ang_both[:b],
+        ang_both[b:],
+        a_both[:b],
+        a_both[b:],
+        WAYPOINT_DT,
+    )
 
 
 def accuracy_terms(

@@ -21,7 +21,11 @@ from r2dist.driving import kinematics as kin
 
 @dataclass(frozen=True)
 class Kinematics:
-    """What every term reads, computed once per batch: [B, 6, 2] paths, [B, 6] per segment."""
+    """What every term reads, computed once per batch: [B, 6, 2] paths, [B, 6] per segment.
+
+    A term needs nothing else (no import of the data schema): the time step is here,
+    and the accelerations a comfort term would compare.
+    """
 
     pred: np.ndarray
     gt: np.ndarray
@@ -30,6 +34,9 @@ class Kinematics:
     v_gt: np.ndarray
     angle: np.ndarray  # heading or bicycle steering, per reward.steering
     angle_gt: np.ndarray
+    accel: np.ndarray  # longitudinal acceleration, m/s^2 (driving.kinematics.longitudinal_accel)
+    accel_gt: np.ndarray
+    dt: float  # seconds between waypoints
 
 
 TermFn = Callable[[Kinematics], np.ndarray]
