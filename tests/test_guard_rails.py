@@ -41,6 +41,7 @@ from r2dist.data.io import DatasetError, load_dataset
 from r2dist.data.nuscenes import NuScenesError, convert
 from r2dist.data.prompts import format_waypoints
 from r2dist.recipes import config_text, load_config
+from r2dist.rewards.terms import TERMS
 from r2dist.tracking.tracker import Tracker
 from r2dist.train.checkpoint import (
     COMPLETE,
@@ -190,7 +191,7 @@ def test_a_value_that_would_train_nothing_or_die_late_fails_at_load(override: st
 
 
 def test_a_reward_with_every_term_off_is_refused(capsys):
-    off = [f"reward.weights.{t}=0" for t in ("pos", "ste", "vel", "tem")] + [
+    off = [f"reward.weights.{t}=0" for t in TERMS] + [
         "reward.use_format=false"
     ]
     rc, lines = cli(capsys, "recipe=smoke", *off, "--dry-run")

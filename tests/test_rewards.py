@@ -19,6 +19,7 @@ from r2dist.driving.answer import parse_answer
 from r2dist.driving.kinematics import heading_changes
 from r2dist.rewards import RewardBatch, load_reward_fn, score_batch
 from r2dist.rewards.physics import check_reward_config
+from r2dist.rewards.terms import TERMS
 
 PI = math.pi
 # GT: 1 m per 0.5 s straight ahead, so v_gt_k = 2 m/s and theta_gt_k = 0.
@@ -67,7 +68,7 @@ def test_transforms_and_weights() -> None:
     assert score([respond(PRED)], cfg).terms["penalty"][0] == pytest.approx(weighted)
 
 
-@pytest.mark.parametrize("term", ["pos", "ste", "vel", "tem"])
+@pytest.mark.parametrize("term", list(TERMS))
 def test_each_term_switches_off(term: str) -> None:
     full = score([respond(PRED)])
     off = score([respond(PRED)], RewardConfig(weights={term: 0.0}))
@@ -165,7 +166,7 @@ def test_bad_config_is_named(change: dict) -> None:
 
 
 def test_unknown_term_names_the_known_ones() -> None:
-    with pytest.raises(ValueError, match="known: pos, ste, vel, tem"):
+    with pytest.raises(ValueError, match=f"known: {', '.join(TERMS)}$"):
         check_reward_config(RewardConfig(weights={"jerk": 1.0}))
 
 
