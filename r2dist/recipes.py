@@ -67,13 +67,14 @@ def load_config(recipe: str, overrides: Sequence[str] = (), resolve_names: bool 
     """
     cfg = OmegaConf.structured(Config)
     origin: dict[str, str] = {}
+    rank: dict[str, int] = {}  # the layer that set each key; the command line is one layer
     chain, given = _recipe_chain(recipe), list(_override_layers(overrides))
     if _asks_rehearsal([*chain, *given]):
         chain.append(("the rehearsal layer (r2dist/rehearsal.py)", REHEARSAL_LAYER))
-    for source, layer in [*chain, *given]:
+    for i, (source, layer) in enumerate([*chain, *given]):
         for key, value in _leaves(layer, Config, "", source):
             _apply(cfg, key, value, source)
-            origin[key] = source
+            origin[key], rank[key] = source, min(i, len(chain))
     try:
         result = OmegaConf.to_object(cfg)
     except OmegaConfBaseException as exc:
@@ -81,7 +82,7 @@ def load_config(recipe: str, overrides: Sequence[str] = (), resolve_names: bool 
         problem = str(exc).splitlines()[0]
         raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
     assert isinstance(result, Config)
-    return validate(_with_term_weights(absolute_paths(result)), origin, resolve_names)
+    return validate(_with_term_weights(absolute_paths(result)), origin, resolve_names, rank)
 
 
 def _with_term_weights(cfg: Config) -> Config:

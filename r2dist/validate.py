@@ -287,11 +287,12 @@ def _async_problems(cfg: Config) -> Iterator[Problem]:
 
 @dataclass(frozen=True)
 class Inert:
-    """A knob no code path reads while ``when(cfg)`` holds: set away from its default
-    there, it is refused rather than silently ignored. ``condition`` names the setting,
-    ``why`` says what would have read it."""
+    """A knob no code path reads while ``when(cfg)`` holds, which reads ``gates``: set
+    away from its default there, it is refused rather than silently ignored.
+    ``condition`` names the setting, ``why`` says what would have read it."""
 
     key: str
+    gates: tuple[str, ...]
     when: Callable[[Config], bool]
     condition: str
     why: str
@@ -305,30 +306,26 @@ def _local_not_vllm(cfg: Config) -> bool:
     return cfg.runtime == "local" and cfg.rollout.engine != "vllm"
 
 
-def _hf_engine(cfg: Config) -> bool:
-    """The HF engine, outside a rehearsal (which swaps vLLM for it on purpose, keeping the
-    GPU recipe's engine settings for the real run)."""
-    return cfg.rollout.engine == "hf" and not cfg.rehearsal
-
-
 _LOCAL = "with runtime=local"
+_RUNTIME = ("runtime",)
 _RAY_ONLY = "only the Ray runtime reads it, to place and supervise actors"
 # Read under runtime=local with rollout.engine=vllm too: the in-process weight sync's
 # buckets, and the GPU a sweep trial reserves for its engine (r2dist.sweep.runner).
 _RAY_AND_LOCAL_VLLM = ("sync_bucket_mb", "num_gpus_per_learner")
 
 INERT: tuple[Inert, ...] = (
-    Inert("rollout.num_workers", _local, _LOCAL, "one rollout worker runs in this process"),
-    Inert("reward.num_workers", _local, _LOCAL, "rewards are scored in this process, no pool"),
-    Inert("reward.timeout_s", _local, _LOCAL, "only the Ray reward pool waits on its actors"),
+    Inert("rollout.num_workers", _RUNTIME, _local, _LOCAL, "one rollout worker runs in-process"),
+    Inert("reward.num_workers", _RUNTIME, _local, _LOCAL, "rewards are scored in-process, no pool"),
+    Inert("reward.timeout_s", _RUNTIME, _local, _LOCAL, "only the Ray reward pool waits on actors"),
     *(
-        Inert(f"ray.{f.name}", _local, _LOCAL, _RAY_ONLY)
+        Inert(f"ray.{f.name}", _RUNTIME, _local, _LOCAL, _RAY_ONLY)
         for f in dataclasses.fields(RayConfig)
         if f.name not in _RAY_AND_LOCAL_VLLM
     ),
     *(
         Inert(
             f"ray.{name}",
+            ("runtime", "rollout.engine"),
             _local_not_vllm,
             "with runtime=local and rollout.engine=hf",
             "only the Ray runtime and the vLLM engine read it",
@@ -337,46 +334,62 @@ INERT: tuple[Inert, ...] = (
     ),
     Inert(
         "learner.zero_stage",
+        ("learner.backend",),
         lambda c: c.learner.backend == "torch",
         "with learner.backend=torch",
         "only DeepSpeed shards with ZeRO",
     ),
     Inert(
         "learner.offload_optimizer",
+        ("learner.backend",),
         lambda c: c.learner.backend == "torch",
         "with learner.backend=torch",
         "only DeepSpeed offloads the optimizer state",
     ),
     Inert(
         "rollout.tensor_parallel_size",
-        _hf_engine,
+        ("rollout.engine",),
+        lambda c: c.rollout.engine == "hf",
         "with rollout.engine=hf",
         "only vLLM splits an engine over GPUs",
     ),
     Inert(
         "rollout.gpu_memory_utilization",
-        _hf_engine,
+        ("rollout.engine",),
+        lambda c: c.rollout.engine == "hf",
         "with rollout.engine=hf",
         "only vLLM reserves a share of GPU memory",
     ),
     *(
         Inert(
             f"data.{name}",
-            lambda c: c.data.source == "synthetic" and not c.rehearsal,
+            ("data.source",),
+            lambda c: c.data.source == "synthetic",
             "with data.source=synthetic",
             "the sets are generated into data.cache_dir",
         )
         for name in ("train_path", "eval_path")
     ),
-    Inert(
-        "data.cache_dir",
-        lambda c: c.data.source == "disk",
-        "with data.source=disk",
-        "only generated sets are cached",
+    *(
+        Inert(
+            f"data.{name}",
+            ("data.source",),
+            lambda c: c.data.source == "disk",
+            "with data.source=disk",
+            "it shapes only generated sets",
+        )
+        for name in (
+            "cache_dir",
+            "synthetic_train",
+            "synthetic_eval",
+            "synthetic_seed",
+            "image_size",
+        )
     ),
     *(
         Inert(
             f"model.tiny.{f.name}",
+            ("model.name_or_path",),
             lambda c: c.model.name_or_path != "tiny",
             "unless model.name_or_path=tiny",
             "only the built-in random model is built from it",
@@ -386,6 +399,7 @@ INERT: tuple[Inert, ...] = (
     *(
         Inert(
             f"algorithm.{name}",
+            ("algorithm.kl_coef",),
             lambda c: c.algorithm.kl_coef == 0,
             "with algorithm.kl_coef=0",
             "no reference model is loaded and there is no KL term",
@@ -394,18 +408,21 @@ INERT: tuple[Inert, ...] = (
     ),
     Inert(
         "algorithm.norm_length",
+        ("algorithm.loss_agg",),
         lambda c: c.algorithm.loss_agg != "seq-mean-token-sum-norm",
         "unless algorithm.loss_agg=seq-mean-token-sum-norm",
         "no other aggregation normalises by a length",
     ),
     Inert(
         "algorithm.behaviour_weight_cap",
+        ("algorithm.max_staleness",),
         lambda c: c.algorithm.max_staleness == 0,
         "with algorithm.max_staleness=0",
         "only stale batches carry behaviour log-probs to weight by",
     ),
     Inert(
         "reward.neg_floor",
+        ("reward.transform",),
         lambda c: c.reward.transform != "neg",
         "unless reward.transform=neg",
         "inv and exp floor an unparseable answer at 0",
@@ -440,12 +457,21 @@ def _defaults(rehearsal: bool) -> Config:
     return result
 
 
-def _inert_problems(cfg: Config) -> Iterator[Problem]:
-    """Knobs set away from their default where nothing reads them (issue 22, item 3)."""
+def _inert_problems(cfg: Config, rank: Mapping[str, int] | None) -> Iterator[Problem]:
+    """Knobs set away from their default where nothing reads them.
+
+    ``rank`` maps a key to the index of the layer that set it (recipe files from the root
+    of the chain, the rehearsal layer, then the command line as one); without it, every
+    key counts as set last. A knob is refused when its layer is not older than every
+    layer that set its gates: a recipe's value stands when a later layer (an override of
+    ``data.source``, a rehearsal's ``rollout.engine=hf``) chose the setting that silences it.
+    """
     defaults = _defaults(cfg.rehearsal)
     for knob in INERT:
         value, default = lookup(cfg, knob.key), lookup(defaults, knob.key)
-        if knob.when(cfg) and not _is_default(knob.key, value, default):
+        if not knob.when(cfg) or _is_default(knob.key, value, default):
+            continue
+        if rank is None or rank.get(knob.key, -1) >= max(rank.get(g, -1) for g in knob.gates):
             yield Problem(
                 knob.key,
                 message=f"does nothing {knob.condition} ({knob.why}); got {shown(value)}, "
@@ -487,7 +513,7 @@ def _is_key(cfg: Config, key: str) -> bool:
     return True
 
 
-def problems(cfg: Config) -> Iterator[Problem]:
+def problems(cfg: Config, rank: Mapping[str, int] | None = None) -> Iterator[Problem]:
     """Every problem of ``cfg``, choices first (a wrong name explains later failures)."""
     yield from _choice_problems(cfg)
     yield from _range_problems(cfg)
@@ -495,19 +521,22 @@ def problems(cfg: Config) -> Iterator[Problem]:
     yield from _rule_problems(cfg)
     yield from _async_problems(cfg)
     yield from _library_problems(cfg)
-    yield from _inert_problems(cfg)
+    yield from _inert_problems(cfg, rank)
 
 
 def validate(
-    cfg: Config, origin: Mapping[str, str] | None = None, resolve_names: bool = False
+    cfg: Config,
+    origin: Mapping[str, str] | None = None,
+    resolve_names: bool = False,
+    rank: Mapping[str, int] | None = None,
 ) -> Config:
     """Return ``cfg`` if every value is allowed, else raise RecipeError for the first problem.
 
-    ``origin`` maps a dotted key to where it was set (a recipe file, an override).
-    ``resolve_names``: also look up every path and function it names (``r2dist.names``),
-    once its values are known to be allowed.
+    ``origin`` maps a dotted key to where it was set (a recipe file, an override), ``rank``
+    to the index of that layer (``_inert_problems``). ``resolve_names``: also look up every
+    path and function it names (``r2dist.names``), once its values are known to be allowed.
     """
-    found = problems(cfg)
+    found = problems(cfg, rank)
     if resolve_names:
         from r2dist.names import name_problems
 

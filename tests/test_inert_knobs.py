@@ -2,7 +2,8 @@
 
 Every entry of ``r2dist.validate.INERT`` is tried through the CLI, set away from its
 default where nothing reads it (one ``error:`` line naming the key, exit 2), and at its
-default or where it does act (it loads). The recipes, rehearsed or not, still load.
+default or where it does act (it loads). The recipes, rehearsed or not, still load, and
+a recipe's value stands where a later layer chose the setting that silences it.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import pytest
 import r2dist
 from r2dist import launch
 from r2dist.config import Config
-from r2dist.recipes import load_config
+from r2dist.recipes import RecipeError, load_config
 from r2dist.validate import INERT, lookup
 
 RECIPES = sorted(p.stem for p in (Path(r2dist.__file__).parents[1] / "recipes").glob("*.yaml"))
@@ -114,7 +115,7 @@ def test_the_issue_s_combination_is_refused_at_its_first_dead_knob(capsys) -> No
     lines = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and lines == [
         "error: key 'rollout.num_workers' in override 'rollout.num_workers=4': does nothing "
-        "with runtime=local (one rollout worker runs in this process); got 4, leave it at 1"
+        "with runtime=local (one rollout worker runs in-process); got 4, leave it at 1"
     ]
 
 
@@ -123,3 +124,25 @@ def test_the_issue_s_combination_is_refused_at_its_first_dead_knob(capsys) -> No
 def test_every_recipe_loads_rehearsed_or_not(recipe: str, rehearsal: str) -> None:
     # load_config: the CLI's load without resolving names (a GPU recipe's data is not here)
     assert load_config(recipe, [f"rehearsal={rehearsal}"]).rehearsal == (rehearsal == "true")
+
+
+def test_the_command_line_is_one_layer_whatever_the_order(capsys) -> None:
+    rc, lines = cli(capsys, "learner.zero_stage=1", "learner.backend=torch")
+    assert rc == 2 and lines[0].startswith("error: key 'learner.zero_stage' in override ")
+
+
+def test_a_recipe_that_sets_a_knob_its_parent_silences_is_refused(tmp_path, capsys) -> None:
+    (tmp_path / "mine.yaml").write_text("extends: local\nrollout:\n  num_workers: 4\n")
+    rc = launch.main([f"recipe={tmp_path / 'mine.yaml'}", "--dry-run"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and lines[0].startswith("error: key 'rollout.num_workers' in ")
+    assert "mine.yaml: does nothing with runtime=local" in lines[0]
+
+
+def test_a_recipe_s_value_stands_when_a_later_layer_silences_it() -> None:
+    """smoke's 32 generated samples, then the command line's data.source=disk: the user
+    chose the setting that silences them, so the recipe made no mistake."""
+    cfg = load_config("smoke", HOLDS["with data.source=disk"])
+    assert (cfg.data.source, cfg.data.synthetic_train) == ("disk", 32)
+    with pytest.raises(RecipeError, match="key 'data.synthetic_train' in override"):
+        load_config("smoke", [*HOLDS["with data.source=disk"], "data.synthetic_train=16"])
