@@ -13,23 +13,32 @@ sweep's later runs start from models its earlier runs have not written yet.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from collections.abc import Iterator
 from pathlib import Path
 
 from r2dist.config import Config
 from r2dist.recipes import RESUME_WORDS
-from r2dist.validate import Problem
+from r2dist.validate import Problem, lookup
+
+# Settings whose code lives in an optional package: (key, value) -> the module it imports.
+PACKAGES = {
+    ("model.attn_implementation", "flash_attention_2"): "flash_attn",
+    ("rollout.engine", "vllm"): "vllm",
+}
 
 
 def name_problems(cfg: Config) -> Iterator[Problem]:
     """What is wrong with each name of ``cfg`` (its local paths already absolute)."""
     yield from _model_problems("model.name_or_path", cfg.model.name_or_path)
+    if cfg.runtime == "local":  # under Ray the workers' nodes may hold packages the driver lacks
+        yield from _package_problems(cfg)
     if cfg.reward.custom:
         yield from _function_problems("reward.custom", cfg.reward.custom)
     if cfg.data.source == "disk":
         for key in ("data.train_path", "data.eval_path"):
-            yield from _dataset_problems(key, Path(getattr(cfg.data, key.split(".")[1])))
+            yield from _dataset_problems(key, Path(lookup(cfg, key)))
     else:
         yield from _creatable_problems("data.cache_dir", Path(cfg.data.cache_dir), writable=False)
     if cfg.resume not in RESUME_WORDS:
@@ -48,6 +57,18 @@ def _function_problems(key: str, spec: str) -> Iterator[Problem]:
         yield Problem(key, message=str(exc))
 
 
+def _package_problems(cfg: Config) -> Iterator[Problem]:
+    """An optional package a setting needs must be importable in this process, where
+    runtime=local runs every worker."""
+    for (key, value), module in PACKAGES.items():
+        if lookup(cfg, key) == value and importlib.util.find_spec(module) is None:
+            yield Problem(
+                key,
+                message=f"{value!r} needs the {module} package, which is not installed here "
+                "(docs/gpu.md)",
+            )
+
+
 def _kind_problem(path: Path) -> str:
     """'' if ``path`` is a directory, else what it is instead."""
     if not os.path.exists(path):
@@ -58,8 +79,8 @@ def _kind_problem(path: Path) -> str:
 
 
 def _dataset_problems(key: str, path: Path) -> Iterator[Problem]:
-    """A dataset directory: ``samples.jsonl`` and ``images/`` (``r2dist.data.io`` reads
-    and checks the samples themselves before the run starts its workers)."""
+    """A dataset directory holds ``samples.jsonl`` (``r2dist.data.io`` reads and checks
+    the samples and their images before the run starts its workers)."""
     from r2dist.data.io import SAMPLES_FILE
 
     wrong = _kind_problem(path)
@@ -77,7 +98,7 @@ def _model_problems(key: str, name: str) -> Iterator[Problem]:
         path = Path(name)
         wrong = _kind_problem(path)
         if not os.path.exists(path):
-            wrong += " (the start model: train it first)"
+            wrong += " (the start model: train or download it first)"
         elif not wrong and not (path / "config.json").is_file():
             wrong = f"{path} is not a model directory (no config.json)"
         if wrong:

@@ -879,7 +879,8 @@ def test_a_missing_start_model_and_kl_reference_is_one_line_before_any_work(
         2,
         [
             f"error: key 'model.name_or_path' in override '{given}': {missing} does not exist "
-            "(the start model: train it first); expected 'tiny', a model directory or a hub id"
+            "(the start model: train or download it first); expected 'tiny', a model directory "
+            "or a hub id"
         ],
     )
     assert not out.exists()

@@ -1,6 +1,7 @@
 """A wrong name of every kind the schema has is refused at load, in one line, exit 2.
 
-Every kind ``r2dist.names`` resolves is tried wrong through the CLI's ``main`` with
+Every kind ``r2dist.names`` resolves (a function, a dataset, a model, a checkpoint, a
+directory to create, an optional package) is tried wrong through the CLI's ``main`` with
 ``--dry-run`` (the same load a run makes), and right, where it must load; a real
 launch without ``--dry-run`` stops at load too, before it writes anything and with
 no traceback (the output directory's ``mkdir`` and the reward workers' import would
@@ -9,6 +10,7 @@ otherwise be where a wrong name surfaces).
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -19,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from r2dist import launch
+from r2dist.names import PACKAGES
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -167,3 +170,19 @@ def test_a_real_launch_stops_at_load_before_it_writes(override: str, tmp_path: P
     )
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("setting", "module"), list(PACKAGES.items()), ids=lambda v: str(v))
+def test_a_setting_whose_package_is_missing_is_refused_under_runtime_local(
+    setting, module, tmp_path, capsys
+) -> None:
+    if importlib.util.find_spec(module) is not None:
+        pytest.skip(f"{module} is installed here")
+    key, value = setting
+    args = ["recipe=smoke", f"output_dir={tmp_path / 'out'}", f"{key}={value}", "--dry-run"]
+    assert launch.main(args) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: key '{key}' in override ")
+    assert f"needs the {module} package" in lines[0]
+    # Under Ray the workers' nodes may have it: the driver does not judge.
+    assert launch.main([*args, "runtime=ray"]) == 0
