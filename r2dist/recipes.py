@@ -59,17 +59,22 @@ def available_recipes() -> list[str]:
     return sorted(names)
 
 
-def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
-    """Resolve ``recipe`` (a name or a YAML path), its ``extends`` chain and ``overrides``."""
+def load_config(recipe: str, overrides: Sequence[str] = (), resolve_names: bool = False) -> Config:
+    """Resolve ``recipe`` (a name or a YAML path), its ``extends`` chain and ``overrides``.
+
+    ``resolve_names``: the run is about to start here, so every path and function the
+    config names must resolve now (``r2dist.names``), not later in a worker.
+    """
     cfg = OmegaConf.structured(Config)
     origin: dict[str, str] = {}
+    rank: dict[str, int] = {}  # the layer that set each key; the command line is one layer
     chain, given = _recipe_chain(recipe), list(_override_layers(overrides))
     if _asks_rehearsal([*chain, *given]):
         chain.append(("the rehearsal layer (r2dist/rehearsal.py)", REHEARSAL_LAYER))
-    for source, layer in [*chain, *given]:
+    for i, (source, layer) in enumerate([*chain, *given]):
         for key, value in _leaves(layer, Config, "", source):
             _apply(cfg, key, value, source)
-            origin[key] = source
+            origin[key], rank[key] = source, min(i, len(chain))
     try:
         result = OmegaConf.to_object(cfg)
     except OmegaConfBaseException as exc:
@@ -77,7 +82,7 @@ def load_config(recipe: str, overrides: Sequence[str] = ()) -> Config:
         problem = str(exc).splitlines()[0]
         raise RecipeError(f"key '{key}' in {origin.get(key, 'the recipe')}: {problem}") from None
     assert isinstance(result, Config)
-    return validate(_with_term_weights(absolute_paths(result)), origin)
+    return validate(_with_term_weights(absolute_paths(result)), origin, resolve_names, rank)
 
 
 def _with_term_weights(cfg: Config) -> Config:

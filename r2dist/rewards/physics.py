@@ -25,9 +25,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from r2dist.config import RewardConfig
-from r2dist.data.schema import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.driving import kinematics as kin
 from r2dist.driving.answer import parse_responses
+from r2dist.driving.kinematics import NUM_WAYPOINTS, WAYPOINT_DT
 from r2dist.rewards.batch import RewardBatch
 from r2dist.rewards.terms import PENALTY, TERMS, Kinematics, weights_of
 
@@ -64,7 +64,19 @@ def kinematics(pred: np.ndarray, gt: np.ndarray, v0: np.ndarray, cfg: RewardConf
     v_both = kin.speeds(both, WAYPOINT_DT)
     ang_both = _angles(both, cfg)
     v0 = np.asarray(v0, dtype=np.float64).reshape(b)
-    return Kinematics(pred, gt, v0, v_both[:b], v_both[b:], ang_both[:b], ang_both[b:])
+    a_both = kin.longitudinal_accel(both, np.concatenate([v0, v0]), WAYPOINT_DT)
+    return Kinematics(
+        pred,
+        gt,
+        v0,
+        v_both[:b],
+        v_both[b:],
+        ang_both[:b],
+        ang_both[b:],
+        a_both[:b],
+        a_both[b:],
+        WAYPOINT_DT,
+    )
 
 
 def accuracy_terms(
