@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from r2dist.config import RewardConfig
-from r2dist.data.schema import NUM_WAYPOINTS
+from r2dist.driving.kinematics import NUM_WAYPOINTS
 from r2dist.driving.metrics import collision_by_protocol, horizon_values, l2_by_protocol
 from r2dist.rewards import combine_terms
 from r2dist.rewards.terms import TERMS
