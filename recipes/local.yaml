@@ -1,5 +1,5 @@
 # The local default: a tiny random-weight Qwen2.5-VL trained with SFT then GRPO
-# on synthetic scenes, in one process on 2 CPU cores (about 10 minutes: README).
+# on synthetic scenes, in one process on 2 CPU cores (its wall time: README, docs/results/local_run.json).
 #   python -m r2dist.launch recipe=local
 # Tuned so that SFT beats the untrained model and GRPO beats SFT on held-out
 # L2 and reward (figures in the README). Everything else is config.py's default.

@@ -1,4 +1,4 @@
-# Every stage for a handful of steps: for CI and debugging (under a minute).
+# Every stage for a handful of steps: for CI and debugging.
 #   python -m r2dist.launch recipe=smoke
 # It runs the DeepSpeed learner (ZeRO-3, a world of one rank), so CI exercises it.
 extends: local

@@ -81,3 +81,98 @@ def test_a_paired_difference_quoted_in_prose_is_one_of_the_files_blocks(path):
     prose = " ".join(rf.BLOCK.sub("", text).replace("−", "-").split())
     for figure in re.findall(r"[+-]?\d+\.\d+ ± \d+\.\d+", prose):
         assert figure in rendered or figure.lstrip("+") in rendered, figure
+
+
+# ---------------------------------------------------------------------------
+# A measured figure in prose (a time, a size, a speed ratio, a rate) must be in
+# a rendered block: the scanner below finds every one outside blocks and code.
+
+_NUM = r"~?\d+(?:,\d{3})*(?:\.\d+)?(?:\s?[–-]\s?\d+(?:\.\d+)?)?"
+MEASURED = re.compile(
+    rf"(?<![\w.`/=±−-]){_NUM}\s?(?:M\s)?(?:"
+    r"(?:ms|s|min|minutes?|seconds?|h|hours?|GB|MB|GiB|MiB)(?![\w/²³.]|\.\w)"  # time, size
+    r"|[x×](?!\s?[\dA-Z])"  # a ratio (not "8 × 6", "8 x A100": products, sizes)
+    r"|(?:tokens|samples|responses|steps)/s)"  # a rate
+)
+
+# Not measurements. Each: a pattern over the figure and its line, and why.
+ALLOWED = [
+    # the waypoint clock (docs/method.md §1): 0.5 s steps, 2.5 s of history, the 3 s horizon
+    r"(?<![\d.])(?:0|0\.5|1|1\.0|2|2\.0|2\.5|3|3\.0|4\.5) s\b",
+    # the synthetic simulator's and nuScenes loader's constants (docs/data.md, docs/nuscenes.md)
+    r"(?:at|within) (?:50 ms|0\.5 s)|headway 1\.5 s|\d(?:\.\d)? s × v|~0\.5 s apart",
+    # a bound, not a result: an aim, a limit or a threshold ("aim ≥ 1.3×", "ray <= 1.15 x local")
+    r"(?:[≥≤<>]=?|at most|under|over) ~?\d[\d.]*\s?(?:[x×]|MiB|GiB)",
+    # hardware and sizes of things (a GPU's memory, a node's request, a tensor, the sync buckets)
+    r"\d+ GB GPU|H100 80 ?GB|A100 80 GB|900 GiB, 64 GiB|buckets? of 64 MB|64 MB buckets"
+    r"|\b(?:10|100) MB(?:,| and)|\b1 GB[):]|64 MiB alone|1,039\.5 MiB embedding|15(?:\.4)? GiB",
+    # arithmetic: a step's tokens and log-probs at the paper's batch (README, the driver)
+    r"about 1 MB at the paper's",
+    # the local recipe's learning-rate restart, the renderer's supersampling and car size
+    r"\b10x where|\b[23]× (?:and|real)",
+]
+# whole sections that are arithmetic from model sizes, not measurements
+ALLOWED_SECTIONS = {("docs/gpu.md", "## Memory budget per GPU (H100 80 GB)")}
+
+_FENCE = re.compile(r"^```.*?^```", re.DOTALL | re.MULTILINE)
+_CODE = re.compile(r"`[^`\n]*`")
+
+
+def _prose(text: str, name: str = "") -> list[tuple[int, str]]:
+    """(line number, line) of the prose: no figure blocks, code blocks or inline code."""
+    keep = lambda m: "\n" * m.group().count("\n")  # noqa: E731
+    text = _FENCE.sub(keep, rf.BLOCK.sub(keep, text))
+    lines, section, previous = [], "", ""
+    for i, line in enumerate(text.splitlines(), 1):
+        if line.startswith("#"):
+            section = line.strip()
+        indented = line.startswith("    ") and (not previous.strip() or previous.startswith("    "))
+        previous = line if (indented or not line.strip()) else "x"
+        if indented or (name, section) in ALLOWED_SECTIONS:
+            continue
+        lines.append((i, _CODE.sub("``", line)))
+    return lines
+
+
+def unsourced(text: str, name: str = "") -> list[str]:
+    """Each measured figure in ``text``'s prose that no allowlist entry excuses."""
+    found = []
+    for i, line in _prose(text, name):
+        for m in MEASURED.finditer(line):
+            spans = [a.span() for p in ALLOWED for a in re.finditer(p, line)]
+            if not any(a <= m.start() < b for a, b in spans):
+                found.append(f"{name}:{i}: {m.group()!r} in {line.strip()!r}")
+    return found
+
+
+@pytest.mark.parametrize("path", DOCS, ids=[str(p.relative_to(rf.REPO)) for p in DOCS])
+def test_every_measured_figure_in_prose_is_in_a_rendered_block(path):
+    found = unsourced(path.read_text(), str(path.relative_to(rf.REPO)))
+    assert not found, "render it from a result file, or say 'not yet measured':\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize(
+    "planted",
+    ["A GRPO step takes about 5.2 s here.", "The env is 6.6 GB and builds in ~5 min.",
+     "r2dist is 1.16x faster", "it reaches 120 tokens/s", "in 15 to 30 s", "6-10 s a kill"],
+)  # fmt: skip
+def test_the_scanner_catches_a_planted_figure(planted):
+    readme = (rf.REPO / "README.md").read_text()
+    assert not unsourced(readme, "README.md")
+    assert unsourced(readme + "\n" + planted + "\n", "README.md")
+    inside = readme.replace("<!-- /figures:local_run -->", planted + "\n<!-- /figures:local_run -->")
+    assert not unsourced(inside + "\n```\n" + planted + "\n```\n", "README.md")
+
+
+# vehicle dimensions (docs/data.md, docs/method.md): constants of the synthetic world and nuScenes
+ALLOWED_DECIMALS = {"2.588", "4.084", "4.588"}
+
+
+@pytest.mark.parametrize("path", DOCS, ids=[str(p.relative_to(rf.REPO)) for p in DOCS])
+def test_a_three_decimal_figure_in_prose_is_one_of_the_files_blocks(path):
+    """``0.542 against 0.450`` outside a block must be figures some block of the file renders."""
+    text = path.read_text()
+    rendered = set(re.findall(r"\d+\.\d{3}", " ".join(rf.blocks(text).values())))
+    for _, line in _prose(text):
+        for figure in re.findall(r"(?<![\d.])\d+\.\d{3}(?![\d])", line):
+            assert figure in rendered | ALLOWED_DECIMALS, f"{figure} in {line.strip()!r}"

@@ -156,12 +156,43 @@ def sweep_summary(doc: dict[str, Any]) -> str:
     return "\n".join(rows) + "\n"
 
 
+def fault_matrix_prose(doc: dict[str, Any]) -> str:
+    """docs/ray.md's sentences under the fault matrix: the rollout and reward cells' range
+    of extra seconds, and the two learner cells it names."""
+    cells = {c["name"]: c for c in doc["figures"]["cells"]}
+    actor = [c["extra_s"] for c in cells.values() if c["worker"] != "learner"]
+    return (
+        f"A rollout or reward kill costs the restart of one actor and its re-sync, "
+        f"{min(actor):.1f}–{max(actor):.1f} s inside the step it hits, and no step. The learner "
+        f"figures are whole runs on a {doc['machine']['cores']}-core machine that another job "
+        f"shared: they include every actor's start-up twice (the "
+        f"+{cells['learner_sync']['extra_s']:.1f} s of the learner-sync cell; the update cell, on "
+        f"a quieter machine, +{cells['learner_update']['extra_s']:.1f} s).\n"
+    )
+
+
+def sweep_compute(doc: dict[str, Any]) -> str:
+    """docs/ablations.md's sentence on matched compute: SFT continued against SFT + GRPO."""
+    v = doc["figures"]["variants"]
+    sft, grpo = v["sft_continued"]["figures"], v["sft_grpo"]["figures"]
+    return (
+        f"Measured (`docs/results/paper_small.json`), the continuation's "
+        f"{sft['train_steps']:,.0f} steps took {sft['train_s']:.0f} s against "
+        f"{grpo['train_s']:.0f} s for the {grpo['train_steps']:.0f} GRPO steps "
+        f"({sft['train_s'] / grpo['train_s']:.2f}x), on {sft['train_tokens'] / 1e6:.2f} M tokens "
+        f"against {grpo['train_tokens'] / 1e6:.2f} M (the GRPO step's generation is token for "
+        f"token slower than SFT's teacher-forced pass).\n"
+    )
+
+
 # NAME -> (result file relative to the repository, renderer)
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
+    "fault_matrix_prose": ("docs/results/fault_matrix.json", fault_matrix_prose),
     "sweep": ("docs/results/paper_small.json", sweep),
     "sweep_summary": ("docs/results/paper_small.json", sweep_summary),
+    "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
 }
 
 
