@@ -136,11 +136,13 @@ def _prose(text: str, name: str = "") -> list[tuple[int, str]]:
 
 def unsourced(text: str, name: str = "") -> list[str]:
     """Each measured figure in ``text``'s prose that no allowlist entry excuses."""
-    found = []
-    for i, line in _prose(text, name):
-        for m in MEASURED.finditer(line):
-            spans = [a.span() for p in ALLOWED for a in re.finditer(p, line)]
-            if not any(a <= m.start() < b for a, b in spans):
+    found, lines = [], _prose(text, name)
+    for (i, line), (j, after) in zip(lines, lines[1:] + [(0, "")]):
+        # a line with the start of the next one, so "about 2\nminutes" is one figure
+        both = line + " " + after.strip() if j == i + 1 else line
+        spans = [a.span() for p in ALLOWED for a in re.finditer(p, both)]
+        for m in MEASURED.finditer(both):
+            if m.start() < len(line) and not any(a <= m.start() < b for a, b in spans):
                 found.append(f"{name}:{i}: {m.group()!r} in {line.strip()!r}")
     return found
 
@@ -154,7 +156,8 @@ def test_every_measured_figure_in_prose_is_in_a_rendered_block(path):
 @pytest.mark.parametrize(
     "planted",
     ["A GRPO step takes about 5.2 s here.", "The env is 6.6 GB and builds in ~5 min.",
-     "r2dist is 1.16x faster", "it reaches 120 tokens/s", "in 15 to 30 s", "6-10 s a kill"],
+     "r2dist is 1.16x faster", "it reaches 120 tokens/s", "in 15 to 30 s", "6-10 s a kill",
+     "builds in about 2\nminutes"],
 )  # fmt: skip
 def test_the_scanner_catches_a_planted_figure(planted):
     readme = (rf.REPO / "README.md").read_text()
