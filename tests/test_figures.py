@@ -98,7 +98,7 @@ MEASURED = re.compile(
 # Not measurements. Each: a pattern over the figure and its line, and why.
 ALLOWED = [
     # the waypoint clock (docs/method.md §1): 0.5 s steps, 2.5 s of history, the 3 s horizon
-    r"(?<![\d.])(?:0|0\.5|1|1\.0|2|2\.0|2\.5|3|3\.0|4\.5) s\b",
+    r"(?<![\d.])(?:0|0\.5|1|1\.0|2|2\.0|2\.5|3|3\.0) s\b",
     # the synthetic simulator's and nuScenes loader's constants (docs/data.md, docs/nuscenes.md)
     r"(?:at|within) (?:50 ms|0\.5 s)|headway 1\.5 s|\d(?:\.\d)? s × v|~0\.5 s apart",
     # a bound, not a result: an aim, a limit or a threshold ("aim ≥ 1.3×", "ray <= 1.15 x local")
@@ -108,7 +108,8 @@ ALLOWED = [
     r"|\b(?:10|100) MB(?:,| and)|\b1 GB[):]|64 MiB alone|1,039\.5 MiB embedding|15(?:\.4)? GiB",
     # arithmetic: a step's tokens and log-probs at the paper's batch (README, the driver)
     r"about 1 MB at the paper's",
-    # the local recipe's learning-rate restart, the renderer's supersampling and car size
+    # settings: sft_continued's learning-rate restart (README), the synthetic renderer's 2×
+    # supersampling and its traffic light drawn at 3× real size (docs/data.md)
     r"\b10x where|\b[23]× (?:and|real)",
 ]
 # whole sections that are arithmetic from model sizes, not measurements
@@ -137,7 +138,7 @@ def _prose(text: str, name: str = "") -> list[tuple[int, str]]:
 def unsourced(text: str, name: str = "") -> list[str]:
     """Each measured figure in ``text``'s prose that no allowlist entry excuses."""
     found, lines = [], _prose(text, name)
-    for (i, line), (j, after) in zip(lines, lines[1:] + [(0, "")]):
+    for (i, line), (j, after) in zip(lines, lines[1:] + [(0, "")], strict=True):
         # a line with the start of the next one, so "about 2\nminutes" is one figure
         both = line + " " + after.strip() if j == i + 1 else line
         spans = [a.span() for p in ALLOWED for a in re.finditer(p, both)]
@@ -150,7 +151,8 @@ def unsourced(text: str, name: str = "") -> list[str]:
 @pytest.mark.parametrize("path", DOCS, ids=[str(p.relative_to(rf.REPO)) for p in DOCS])
 def test_every_measured_figure_in_prose_is_in_a_rendered_block(path):
     found = unsourced(path.read_text(), str(path.relative_to(rf.REPO)))
-    assert not found, "render it from a result file, or say 'not yet measured':\n" + "\n".join(found)
+    hint = "render it from a result file, or say 'not yet measured':\n"
+    assert not found, hint + "\n".join(found)
 
 
 @pytest.mark.parametrize(
@@ -163,7 +165,8 @@ def test_the_scanner_catches_a_planted_figure(planted):
     readme = (rf.REPO / "README.md").read_text()
     assert not unsourced(readme, "README.md")
     assert unsourced(readme + "\n" + planted + "\n", "README.md")
-    inside = readme.replace("<!-- /figures:local_run -->", planted + "\n<!-- /figures:local_run -->")
+    end = "<!-- /figures:local_run -->"
+    inside = readme.replace(end, planted + "\n" + end)
     assert not unsourced(inside + "\n```\n" + planted + "\n```\n", "README.md")
 
 
