@@ -186,6 +186,43 @@ def sweep_compute(doc: dict[str, Any]) -> str:
 
 
 # NAME -> (result file relative to the repository, renderer)
+def bench_sft(doc: dict[str, Any]) -> str:
+    """The README's SFT-against-TRL figures: step medians, the ratio and its interval,
+    tokens/s, peak RSS, and what TRL's SFTTrainer supports for this model."""
+    f = doc["figures"]
+    lo, hi = f["ratio_ci95"]
+    supports = ", ".join(f"{k.replace('_', '-')} {'yes' if v else 'no'}" for k, v in f["trl_supports"].items())
+    return (
+        f"{provenance(doc)}:\n\n"
+        "| | r2dist | TRL `SFTTrainer` |\n|---|---|---|\n"
+        f"| step, median (s) | {f['r2dist_step_s']:.3f} | {f['trl_step_s']:.3f} |\n"
+        f"| response tokens/s | {f['r2dist_response_tokens_per_s']:,.0f} | {f['trl_response_tokens_per_s']:,.0f} |\n"
+        f"| total tokens/s | {f['r2dist_total_tokens_per_s']:,.0f} | {f['trl_total_tokens_per_s']:,.0f} |\n"
+        f"| peak RSS in a step (MiB) | {f['r2dist_peak_rss_mib']:,.0f} | {f['trl_peak_rss_mib']:,.0f} |\n"
+        f"| micro-batch (best of the trial) | {f['micro_batch']['r2dist']} | {f['micro_batch']['trl']} |\n\n"
+        f"Ratio r2dist / TRL {f['ratio']:.3f}, 95 % interval {lo:.3f}–{hi:.3f} over {f['pairs']} "
+        f"pairs in {f['runs']} runs. TRL 1.20 with images: {supports}.\n"
+    )
+
+
+def bench_overhead(doc: dict[str, Any]) -> str:
+    """The README's Ray-overhead table: median seconds per phase under each runtime."""
+    f = doc["figures"]
+    rows = [
+        f"{provenance(doc)}: the smoke recipe's GRPO step, {f['rounds']} x {f['steps']} steps "
+        "per runtime, median seconds:",
+        "",
+        "| phase | local | ray | ray / local |",
+        "|---|---|---|---|",
+    ]
+    for phase, local in f["local"].items():
+        if phase == "steps":
+            continue
+        ray = f["ray"][phase]
+        rows.append(f"| {phase} | {local:.3f} | {ray:.3f} | {ray / local:.2f} |")
+    return "\n".join(rows) + f"\n\nThe whole step: ray / local = {f['ray_vs_local']:.2f}.\n"
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
@@ -193,6 +230,8 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "sweep": ("docs/results/paper_small.json", sweep),
     "sweep_summary": ("docs/results/paper_small.json", sweep_summary),
     "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
+    "bench_sft": ("docs/results/bench_sft.json", bench_sft),
+    "bench_overhead": ("docs/results/bench_overhead.json", bench_overhead),
 }
 
 
