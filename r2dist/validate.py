@@ -276,6 +276,12 @@ def _async_problems(cfg: Config) -> Iterator[Problem]:
             "turns, so nothing can overlap; run the split layout (recipe=grpo_7b_async, or "
             f"grpo_7b_split with algorithm.max_staleness={k}); got {k}",
         )
+    if k > 0 and cfg.rollout.sleep_when_idle:
+        yield Problem(
+            "rollout.sleep_when_idle",
+            "false with algorithm.max_staleness > 0: an engine asleep in the learner phase "
+            "cannot generate the next batch in it; got true",
+        )
     if k > 0 and cfg.rollout.engine == "vllm" and cfg.rollout.temperature != 1.0:
         yield Problem(
             "rollout.temperature",

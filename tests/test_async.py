@@ -17,7 +17,7 @@ from r2dist.algo import group_advantages, grpo_loss
 from r2dist.config import AlgorithmConfig
 from r2dist.data.io import load_dataset
 from r2dist.recipes import RecipeError, load_config
-from r2dist.rollout.base import Generation
+from r2dist.rollout.base import Generation, SamplingParams
 from r2dist.runtime.local import LocalRuntime
 from r2dist.runtime.ray_runtime import RayRuntime
 from r2dist.tracking import keys
@@ -217,3 +217,25 @@ def test_ray_trains_on_the_batches_local_does(cluster, world, local_k1):
             assert got[key] == pytest.approx(expected[key], rel=1e-5, abs=1e-7), key
     for name, w in local_k1["weights"].items():
         torch.testing.assert_close(run["weights"][name], w, rtol=1e-5, atol=1e-6)
+
+
+def test_an_engine_asleep_in_the_learner_phase_cannot_sample_ahead():
+    with pytest.raises(RecipeError, match=r"rollout\.sleep_when_idle.*next batch"):
+        load_config("grpo_7b_async", ["rollout.sleep_when_idle=true"])
+
+
+def test_the_learner_phase_does_not_wait_for_the_batch_in_flight(cluster, world):
+    """Engines that never sleep get no sleep call: queued behind the next batch's
+    generation on the rollout actor, it held the learner until that batch was done, so
+    ``max_staleness=1`` overlapped nothing (tools/bench_async.py measured 1.02x)."""
+    cfg = config(world, 1, runtime="ray")
+    runtime = RayRuntime(cfg, world.splits)
+    try:
+        rollout = runtime.rollout(world.model)
+        pending = rollout.submit("train", [s.id for s in world.train.samples], 8, SamplingParams(max_new_tokens=64))
+        rollout.sleep()  # the learner phase begins
+        done, _ = ray.wait(pending.refs, num_returns=len(pending.refs), timeout=0)
+        assert not done  # still generating: sleep returned without waiting for it
+        assert len(pending.result().groups) == len(world.train.samples)
+    finally:
+        runtime.shutdown()

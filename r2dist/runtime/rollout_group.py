@@ -141,7 +141,11 @@ class RolloutGroup:
 
     def sleep(self) -> None:
         """Every engine sleeps for the learner phase (``RolloutEngine.sleep``). One that
-        died is left alone: it is revived, with weights, by the next sync."""
+        died is left alone: it is revived, with weights, by the next sync. Engines that
+        never sleep get no call: it would queue behind a generation in flight (the
+        asynchronous schedule's next batch) and hold the learner until that ended."""
+        if not self.cfg.rollout.sleep_when_idle:
+            return
         _, failed = gather_each([a.sleep.remote() for a in self.actors])
         errors = [exc for exc in failed.values() if not isinstance(exc, RayActorError)]
         if errors:
