@@ -223,6 +223,24 @@ def bench_overhead(doc: dict[str, Any]) -> str:
     return "\n".join(rows) + f"\n\nThe whole step: ray / local = {f['ray_vs_local']:.2f}.\n"
 
 
+def bench_async(doc: dict[str, Any]) -> str:
+    """The README's asynchronous speed-up: median seconds per phase at k = 0 and k = 1."""
+    speed = doc["figures"]["speed"]
+    k0, k1 = speed["k0"], speed["k1"]
+    rows = [
+        f"{provenance(doc)}: the local recipe's GRPO stage under `runtime=ray`, "
+        f"{k0['steps']} steps per k, medians:",
+        "",
+        "| | k = 0 | k = 1 |",
+        "|---|---|---|",
+    ]
+    for key in ("step", "rollout", "learner_waits_for_rollout", "ref", "update", "sync"):
+        rows.append(f"| {key} (s) | {k0[key]:.3f} | {k1[key]:.3f} |")
+    rows.append(f"| response tokens/s | {k0['tokens_per_s']:,.0f} | {k1['tokens_per_s']:,.0f} |")
+    rounds = ", ".join(f"{r:.2f}" for r in speed["speedup_per_round"])
+    return "\n".join(rows) + f"\n\nSpeed-up (k = 0 step / k = 1 step): {speed['speedup']:.2f}x (per round: {rounds}).\n"
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
@@ -232,6 +250,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
     "bench_sft": ("docs/results/bench_sft.json", bench_sft),
     "bench_overhead": ("docs/results/bench_overhead.json", bench_overhead),
+    "bench_async": ("docs/results/bench_async.json", bench_async),
 }
 
 
