@@ -52,8 +52,8 @@ def grpo_loss(
     logp / old_logp / ref_logp / mask are [N, L] over response tokens;
     advantages is [N]. old_logp, ref_logp and advantages are treated as
     constants. The KL term is added when cfg.kl_coef > 0; with a reference
-    given it is logged (``kl``) even at kl_coef = 0. cfg.kl_clamp <= 0 means
-    no value clamp. ``norm_length`` is only read by seq-mean-token-sum-norm.
+    given it is logged (``kl``) even at kl_coef = 0. cfg.kl_clamp (> 0, checked at
+    load) bounds each token's KL value. ``norm_length`` is only read by seq-mean-token-sum-norm.
 
     ``behaviour_logp`` [N, L] (stale rollouts, max_staleness > 0): the decoupled
     objective. ``old_logp`` is then the proximal policy (the learner's weights
@@ -87,12 +87,11 @@ def grpo_loss(
 
     per_token = pg
     if ref_logp is not None:
-        clamp = cfg.kl_clamp if cfg.kl_clamp > 0 else None
         kl = kl_penalty(
             torch.where(valid, logp, 0.0),
             torch.where(valid, ref_logp.detach(), 0.0),
             cfg.kl_estimator,
-            clamp,
+            cfg.kl_clamp,
         )
         if cfg.kl_coef > 0:
             per_token = pg + cfg.kl_coef * kl
