@@ -78,6 +78,7 @@ import statistics
 import sys
 import time
 import warnings
+from collections.abc import Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -149,55 +150,86 @@ class Timings:
         )
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(description=__doc__.splitlines()[0])
+def bench_parser(
+    tool: str, doc: str, sizes: Sequence[tuple[str, int, str]], warmup: int, micro_batches: str,
+    override_example: str,
+) -> Parser:
+    """The options every ABBA step bench shares (runs, steps, warm-up, the micro-batch
+    trial, threads, seed, profile, overrides, work dir, result file), around ``sizes``,
+    the tool's own integer options; ``check_common`` checks them once parsed."""
+    p = Parser(description=doc.splitlines()[0])
     for name, default, text in [
         ("runs", 3, "runs, each with both sides built afresh"),
         ("steps", 8, "timed step pairs per run"),
-        ("warmup", 2, "untimed step pairs per run before them"),
+        ("warmup", warmup, "untimed step pairs per run before them"),
         ("trial-steps", 2, "untimed step pairs per micro-batch size when picking the best"),
-        ("prompts", 8, "P: prompts per step"),
-        ("group", 8, "G: samples per prompt"),
-        ("tokens", 64, "T: new tokens per sample (fixed)"),
+        *sizes,
         ("threads", 2, "torch threads"),
         ("seed", 0, "seed of the data, the model, sampling and the bootstrap"),
         ("profile-steps", 2, "untimed r2dist steps under cProfile afterwards"),
     ]:
         p.add_argument(f"--{name}", type=int, default=default, help=text)
-    p.add_argument("--micro-batches", default="16,32,64",
+    p.add_argument("--micro-batches", default=micro_batches,
                    help="M candidates: rows per learner forward, each side at its best")  # fmt: skip
-    p.add_argument("--beta", type=float, default=0.04, help="KL coefficient")
-    p.add_argument("--lr", type=float, default=1e-5, help="constant learning rate")
     p.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                   help="an extra r2dist config override, e.g. learner.backend=deepspeed")  # fmt: skip
-    p.add_argument("--work-dir", type=Path, default=Path("outputs/bench_grpo"))
-    p.add_argument("--result", type=Path, default=results.default_path("bench_grpo"),
-                   help="the result file to write (r2dist.results)")
-    args = p.parse_args(argv)
-    for name in ("runs", "steps", "trial_steps", "prompts", "tokens", "threads"):
+                   help=f"an extra r2dist config override, e.g. {override_example}")  # fmt: skip
+    p.add_argument("--work-dir", type=Path, default=Path(f"outputs/{tool}"))
+    p.add_argument("--result", type=Path, default=results.default_path(tool),
+                   help="the result file to write (r2dist.results)")  # fmt: skip
+    return p
+
+
+def check_common(p: Parser, args: argparse.Namespace, positive: Sequence[str], rows: int, rows_name: str) -> None:
+    """Refuse counts below their minimum (``positive``: the tool's own that must be >= 1) and
+    parse ``--micro-batches``, each of which must divide the ``rows`` of a step."""
+    for name in ("runs", "steps", "trial_steps", "threads", *positive):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
-    if args.group < 2 or args.warmup < 0 or args.profile_steps < 0:
-        p.error("--group must be at least 2; --warmup and --profile-steps at least 0")
+    if args.warmup < 0 or args.profile_steps < 0:
+        p.error("--warmup and --profile-steps must be at least 0")
     try:
         args.micro_batches = sorted({int(m) for m in args.micro_batches.split(",")})
     except ValueError:
         p.error(f"--micro-batches must be integers separated by commas, got {args.micro_batches!r}")
-    rows = args.prompts * args.group
     if any(m < 1 or rows % m for m in args.micro_batches):
-        p.error(f"every --micro-batches size must divide P x G = {rows}")
+        p.error(f"every --micro-batches size must divide {rows_name} = {rows}")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    sizes = [
+        ("prompts", 8, "P: prompts per step"),
+        ("group", 8, "G: samples per prompt"),
+        ("tokens", 64, "T: new tokens per sample (fixed)"),
+    ]
+    p = bench_parser("bench_grpo", __doc__, sizes, 2, "16,32,64", "learner.backend=deepspeed")
+    p.add_argument("--beta", type=float, default=0.04, help="KL coefficient")
+    p.add_argument("--lr", type=float, default=1e-5, help="constant learning rate")
+    args = p.parse_args(argv)
+    if args.group < 2:
+        p.error("--group must be at least 2")
+    check_common(p, args, ("prompts", "tokens"), args.prompts * args.group, "P x G")
     return args
+
+
+def run_overrides(args: argparse.Namespace, samples_per_step: int) -> dict[str, object]:
+    """What every bench's r2dist run shares: the seed, its directories under ``--work-dir``,
+    and enough synthetic samples for every step to have its own, also in the longest run
+    (the trial's or the timed one)."""
+    total = args.warmup + args.steps + args.profile_steps
+    work = args.work_dir.resolve()
+    return {
+        "seed": args.seed,
+        "output_dir": work / "r2dist",
+        "data.cache_dir": work / "data",
+        "data.synthetic_train": samples_per_step * max(total, args.trial_steps + 1),
+    }
 
 
 def r2dist_config(args: argparse.Namespace, micro_batch: int) -> Config:
     """The ``local`` recipe set to this benchmark's shape (``--override`` comes last)."""
     total = args.warmup + args.steps + args.profile_steps
-    work = args.work_dir.resolve()
     fixed = {
-        "seed": args.seed,
-        "output_dir": work / "r2dist",
-        "data.cache_dir": work / "data",
-        "data.synthetic_train": args.prompts * max(total, args.trial_steps + 1),
+        **run_overrides(args, args.prompts),
         "rollout.group_size": args.group,
         "rollout.max_new_tokens": args.tokens,
         "grpo.prompts_per_step": args.prompts,

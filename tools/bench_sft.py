@@ -76,9 +76,10 @@ import torch
 from bench_grpo import (
     STOCK_LINEAR,
     BenchError,
-    Parser,
     Timings,
+    bench_parser,
     bootstrap_ratio,
+    check_common,
     linear_as,
     med,
     peak_rss_mib,
@@ -87,12 +88,12 @@ from bench_grpo import (
     profile_r2dist,
     release,
     run_bench,
+    run_overrides,
     settle,
     trl_processor,
 )
 from transformers import TrainerCallback
 
-from r2dist import results
 from r2dist.config import Config
 from r2dist.data.io import Dataset, load_dataset
 from r2dist.data.prompts import build_messages, sft_response
@@ -116,55 +117,19 @@ class Setup:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(description=__doc__.splitlines()[0])
-    for name, default, text in [
-        ("runs", 3, "runs, each with both sides built afresh"),
-        ("steps", 8, "timed step pairs per run"),
-        ("warmup", 1, "untimed step pairs per run before them"),
-        ("trial-steps", 2, "untimed step pairs per micro-batch size when picking the best"),
-        ("batch", 16, "B: samples per optimizer step (the local recipe's sft.batch_size)"),
-        ("threads", 2, "torch threads"),
-        ("seed", 0, "seed of the data, the model and the bootstrap"),
-        ("profile-steps", 2, "untimed r2dist steps under cProfile afterwards"),
-    ]:
-        p.add_argument(f"--{name}", type=int, default=default, help=text)
-    p.add_argument("--micro-batches", default="4,8,16",
-                   help="M candidates: rows per forward, each side at its best")  # fmt: skip
+    sizes = [("batch", 16, "B: samples per optimizer step (the local recipe's sft.batch_size)")]
+    p = bench_parser("bench_sft", __doc__, sizes, 1, "4,8,16", "sft.micro_batch_tokens=4096")
     p.add_argument("--lr", type=float, default=2e-3, help="constant learning rate")
-    p.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                   help="an extra r2dist config override, e.g. sft.micro_batch_tokens=4096")  # fmt: skip
-    p.add_argument("--work-dir", type=Path, default=Path("outputs/bench_sft"))
-    p.add_argument(
-        "--result",
-        type=Path,
-        default=results.default_path("bench_sft"),
-        help="the result file to write (r2dist.results)",
-    )
     args = p.parse_args(argv)
-    for name in ("runs", "steps", "trial_steps", "batch", "threads"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be at least 1")
-    if args.warmup < 0 or args.profile_steps < 0:
-        p.error("--warmup and --profile-steps must be at least 0")
-    try:
-        args.micro_batches = sorted({int(m) for m in args.micro_batches.split(",")})
-    except ValueError:
-        p.error(f"--micro-batches must be integers separated by commas, got {args.micro_batches!r}")
-    if any(m < 1 or args.batch % m for m in args.micro_batches):
-        p.error(f"every --micro-batches size must divide --batch {args.batch}")
+    check_common(p, args, ("batch",), args.batch, "--batch")
     return args
 
 
 def r2dist_config(args: argparse.Namespace, micro_batch: int) -> Config:
     """The ``local`` recipe set to this benchmark's shape (``--override`` comes last)."""
     total = args.warmup + args.steps + args.profile_steps
-    work = args.work_dir.resolve()
     fixed = {
-        "seed": args.seed,
-        "output_dir": work / "r2dist",
-        "data.cache_dir": work / "data",
-        # Every step its own samples, also in the longest run (the trial's or the timed one).
-        "data.synthetic_train": args.batch * max(total, args.trial_steps + 1),
+        **run_overrides(args, args.batch),
         "sft.batch_size": args.batch,
         "sft.micro_batch_size": micro_batch,
         "sft.lr": args.lr,

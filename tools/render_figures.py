@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # fault_matrix, when i
 import fault_matrix  # noqa: E402
 
 from r2dist import results  # noqa: E402
+from r2dist.sweep.report import arrow, num_cell, pm_cell  # noqa: E402
 from r2dist.sweep.report import markdown as sweep_table  # noqa: E402
 
 REPO = results.REPO
@@ -39,10 +40,6 @@ def provenance(doc: dict[str, Any]) -> str:
     parts += [f"{k} {v}" for k, v in m.get("packages", {}).items()]
     where = ", ".join(p for p in parts if p)
     return f"Measured by `{doc['command']}` at {doc['commit']} on {doc['date']} ({where})"
-
-
-def _m(x: float | None) -> str:
-    return "–" if x is None else f"{x:.3f}"
 
 
 def _pm(pair: list[float], digits: int = 3) -> str:
@@ -69,8 +66,8 @@ def local_run(doc: dict[str, Any]) -> str:
         s = f["stages"][stage]
         l2, col = s["stp3"], s["stp3"]["collision_avg"]
         rows.append(
-            f"| {names[stage]} | {s['valid_rate'] * 100:.0f} % | {_m(l2['l2_1s'])} | {_m(l2['l2_2s'])} "
-            f"| {_m(l2['l2_3s'])} | {_m(l2['l2_avg'])} "
+            f"| {names[stage]} | {s['valid_rate'] * 100:.0f} % | {num_cell(l2['l2_1s'])} | {num_cell(l2['l2_2s'])} "
+            f"| {num_cell(l2['l2_3s'])} | {num_cell(l2['l2_avg'])} "
             f"| {'–' if col is None else format(col, '.2f') + ' %'} | {s['reward']['total']:.3f} |"
         )
     sft, grpo = f["stages"]["sft"]["reward"], f["stages"]["grpo"]["reward"]
@@ -104,30 +101,15 @@ def previous_sweep_table(report: dict[str, Any]) -> str:
     for name, v in report["variants"].items():
         f, d = v["figures"], v["vs_baseline"]
         ours = d["l2_m"]["mean"]
-        call = "" if name == report["baseline"] or ours is None else _arrow(ours) if v["significant"] else "≈"
+        call = "" if name == report["baseline"] or ours is None else arrow(ours) if v["significant"] else "≈"
         cells = [
-            name, v["group"], *(_m(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
-            _num(f["collision_avg"], ".2f"), _m(f["reward"]), _stat(d["reward"]), _stat(d["l2_m"]),
-            call, _num(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
-            _num(f["train_steps"], ".0f"), _num(f["train_s"], ".0f"),
+            name, v["group"], *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+            num_cell(f["collision_avg"], ".2f"), num_cell(f["reward"]), pm_cell(d["reward"]), pm_cell(d["l2_m"]),
+            call, num_cell(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
+            num_cell(f["train_steps"], ".0f"), num_cell(f["train_s"], ".0f"),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def _num(x: float | None, spec: str) -> str:
-    return "–" if x is None else format(x, spec)
-
-
-def _stat(stat: dict[str, Any]) -> str:
-    """``{"mean", "se"}`` as ``+0.029 ± 0.012``, as the report of the time wrote it."""
-    if stat["mean"] is None:
-        return "–"
-    return f"{stat['mean']:+.3f}" + ("" if stat["se"] is None else f" ± {stat['se']:.3f}")
-
-
-def _arrow(delta: float) -> str:
-    return "↑" if delta > 0 else "↓" if delta < 0 else "="
 
 
 def sweep_summary(doc: dict[str, Any]) -> str:
@@ -151,7 +133,7 @@ def sweep_summary(doc: dict[str, Any]) -> str:
             ours = ("↑" if d["mean"] > 0 else "↓") if v["significant"] else "≈"
         paper = "–" if v["paper_l2"] is None else f"{v['paper_l2']:.2f}"
         rows.append(
-            f"| {name} | {_m(v['figures']['l2_avg'])} | {delta} | {ours} | {paper} | {v['agrees'] or ''} |"
+            f"| {name} | {num_cell(v['figures']['l2_avg'])} | {delta} | {ours} | {paper} | {v['agrees'] or ''} |"
         )
     return "\n".join(rows) + "\n"
 

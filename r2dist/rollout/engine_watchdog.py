@@ -52,9 +52,8 @@ def is_dead(proc: psutil.Process) -> bool:
 class EngineWatchdog:
     """Polls ``processes``; the first one found dead ends this process (``_end``)."""
 
-    def __init__(self, processes: Sequence[psutil.Process], what: str = "vLLM's engine process"):
+    def __init__(self, processes: Sequence[psutil.Process]):
         self.processes = list(processes)
-        self.what = what
         self._stopped = threading.Event()
         self._thread = threading.Thread(target=self._watch, name="r2dist-engine-watchdog", daemon=True)
         if self.processes:
@@ -77,7 +76,7 @@ class EngineWatchdog:
             with contextlib.suppress(psutil.NoSuchProcess):
                 proc.kill()
         message = (
-            f"{self.what} (pid {dead.pid}) died; this process (pid {os.getpid()}) exits with "
+            f"vLLM's engine process (pid {dead.pid}) died; this process (pid {os.getpid()}) exits with "
             f"code {EXIT_CODE} so that Ray restarts it with a new engine (runtime=local: the run "
             "stops here; rerun with resume=auto to continue from the last checkpoint)"
         )

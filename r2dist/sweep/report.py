@@ -317,7 +317,7 @@ def _agreement(report: dict[str, Any], sweep: Sweep) -> None:
             v["paper_direction"] = v["agrees"] = None
             continue
         theirs, ours = v["paper_l2"] - base, stat["mean"]
-        v["paper_direction"] = _arrow(theirs)
+        v["paper_direction"] = arrow(theirs)
         if not v["significant"]:
             v["agrees"] = "n.s."
         else:
@@ -329,7 +329,7 @@ def significant(stat: dict) -> bool:
     return stat.get("p_holm") is not None and stat["p_holm"] < stats.ALPHA
 
 
-def _arrow(delta: float) -> str:
+def arrow(delta: float) -> str:
     return "↑" if delta > 0 else "↓" if delta < 0 else "="
 
 
@@ -389,11 +389,11 @@ def contrast_table(report: dict[str, Any]) -> str:
     ]
     for name, c in report["contrasts"].items():
         l2 = c["l2_m"]
-        call = "" if l2["mean"] is None else _arrow(l2["mean"]) if c["significant"] else "≈"
+        call = "" if l2["mean"] is None else arrow(l2["mean"]) if c["significant"] else "≈"
         robust = "" if l2.get("robust") is None else "yes" if l2["robust"] else "no"
-        per_seed = " / ".join(_pm(s) for s in l2["per_seed"])
+        per_seed = " / ".join(pm_cell(s) for s in l2["per_seed"])
         lines.append(
-            f"| {name} | {c['a']} | {c['b']} | {_pm(l2)} | {_ci(l2)} | {_num(l2.get('p_holm'), '.3g')} | "
+            f"| {name} | {c['a']} | {c['b']} | {pm_cell(l2)} | {_ci(l2)} | {num_cell(l2.get('p_holm'), '.3g')} | "
             f"{call} | {per_seed} | {robust} |"
         )
     return "\n".join(lines) + "\n\n"
@@ -403,17 +403,17 @@ def _cells(report: dict[str, Any], name: str, v: dict, several: bool) -> list[st
     f, d = v["figures"], v["vs_baseline"]
     l2 = d["l2_m"]
     baseline = name == report["baseline"]
-    ours = "" if baseline or l2["mean"] is None else _arrow(l2["mean"]) if v["significant"] else "≈"
+    ours = "" if baseline or l2["mean"] is None else arrow(l2["mean"]) if v["significant"] else "≈"
     robust = "" if baseline or l2.get("robust") is None else "yes" if l2["robust"] else "no"
     return [
-        name, v["group"], *(_num(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
-        *([_num(f.get("l2_avg_seed_std"))] if several else []),
-        _num(f["collision_avg"], ".2f"), _num(f["reward"]),
-        _pm(d["reward"]), _pm(l2), _ci(l2), "" if baseline else _num(l2.get("p_holm"), ".3g"), ours,
-        *([" / ".join(_pm(x) for x in l2.get("per_seed", [])), robust] if several else []),
-        _pm(d["collision_pct"], ".2f"),
-        _num(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
-        _num(f["train_steps"], ".0f"), _num(f["train_s"], ".0f"),
+        name, v["group"], *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+        *([num_cell(f.get("l2_avg_seed_std"))] if several else []),
+        num_cell(f["collision_avg"], ".2f"), num_cell(f["reward"]),
+        pm_cell(d["reward"]), pm_cell(l2), _ci(l2), "" if baseline else num_cell(l2.get("p_holm"), ".3g"), ours,
+        *([" / ".join(pm_cell(x) for x in l2.get("per_seed", [])), robust] if several else []),
+        pm_cell(d["collision_pct"], ".2f"),
+        num_cell(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
+        num_cell(f["train_steps"], ".0f"), num_cell(f["train_s"], ".0f"),
     ]  # fmt: skip
 
 
@@ -431,20 +431,22 @@ def convergence_table(report: dict[str, Any]) -> str:
         for run in v["per_seed"]:
             c = run["convergence"]
             loss, reward = c["train_loss"], c.get("train_reward", {})
-            evals = "; ".join(f"{e['step']}: {_num(e['l2_avg'])}" for e in c["evals"]) or "–"
+            evals = "; ".join(f"{e['step']}: {num_cell(e['l2_avg'])}" for e in c["evals"]) or "–"
             lines.append(
-                f"| {name} | {run['seed']} | {c['stage']} | {_num(loss['mean'])} | "
-                f"{_num(loss['slope_per_step'], '.2e')} | {_num(reward.get('mean'))} | "
-                f"{_num(reward.get('slope_per_step'), '.2e')} | {evals} |"
+                f"| {name} | {run['seed']} | {c['stage']} | {num_cell(loss['mean'])} | "
+                f"{num_cell(loss['slope_per_step'], '.2e')} | {num_cell(reward.get('mean'))} | "
+                f"{num_cell(reward.get('slope_per_step'), '.2e')} | {evals} |"
             )
     return "\n".join(lines) + "\n"
 
 
-def _num(value: float | None, spec: str = ".3f") -> str:
+def num_cell(value: float | None, spec: str = ".3f") -> str:
+    """A table cell: the value, or a dash where there is none (also tools/render_figures.py)."""
     return "–" if value is None else format(value, spec)
 
 
-def _pm(stat: dict, spec: str = ".3f") -> str:
+def pm_cell(stat: dict, spec: str = ".3f") -> str:
+    """``{"mean", "se"}`` as ``+0.029 ± 0.012`` (a dash where there is no mean)."""
     if stat["mean"] is None:
         return "–"
     se = "" if stat["se"] is None else f" ± {stat['se']:{spec}}"
