@@ -63,6 +63,7 @@ def choices() -> dict[str, tuple[Any, ...]]:
         "grpo.schedule": ("cosine", "constant", "linear"),
         "learner.backend": ("deepspeed", "torch"),  # learner.build_train_engine
         "learner.zero_stage": (0, 1, 2, 3),
+        "learner.mixed_precision": ("none", "bfloat16"),  # learner.forward_precision
         "eval.protocols": PROTOCOLS,
         "logging.wandb_mode": ("offline", "online", "disabled"),
     }
@@ -352,6 +353,13 @@ INERT: tuple[Inert, ...] = (
         lambda c: c.learner.backend == "torch",
         "with learner.backend=torch",
         "only DeepSpeed offloads the optimizer state",
+    ),
+    Inert(
+        "learner.mixed_precision",
+        ("model.dtype",),
+        lambda c: c.model.dtype == "bfloat16",
+        "with model.dtype=bfloat16",
+        "bfloat16 weights already run every forward in bfloat16",
     ),
     Inert(
         "rollout.tensor_parallel_size",

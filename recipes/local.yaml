@@ -20,6 +20,7 @@ data:
 learner:
   backend: torch        # the same learner; plain torch is ~1.7x faster than ZeRO-3 in one process
   prefix_sharing: true  # each prompt once per group in the reference and update passes (~2x faster)
+  mixed_precision: bfloat16  # forwards under bfloat16 autocast, float32 weights (tools/bench_sft.py)
 sft:
   steps: 600
   batch_size: 16

@@ -35,6 +35,7 @@ HOLDS: dict[str, list[str]] = {
     "unless algorithm.loss_agg=seq-mean-token-sum-norm": [],
     "with algorithm.max_staleness=0": [],
     "unless reward.transform=neg": [],
+    "with model.dtype=bfloat16": ["model.dtype=bfloat16"],
 }
 ACTS: dict[str, list[str]] = {
     "with runtime=local": ["runtime=ray"],
@@ -50,6 +51,7 @@ ACTS: dict[str, list[str]] = {
     ],
     "with algorithm.max_staleness=0": ["algorithm.max_staleness=1"],
     "unless reward.transform=neg": ["reward.transform=neg"],
+    "with model.dtype=bfloat16": [],
 }
 # A valid value other than the default, where "default + 1" would not be one.
 AWAY = {
@@ -60,6 +62,7 @@ AWAY = {
     "data.train_path": "/d/t",
     "data.eval_path": "/d/e",
     "data.cache_dir": "/d/cache",
+    "learner.mixed_precision": "bfloat16",
 }
 
 

@@ -21,7 +21,9 @@ Held equal (the table's header repeats it):
   the vision tokens suppressed; every length is checked), the same temperature and
   top_p, beta with the k3 KL, clip 0.2, the seq-mean-token-mean loss (TRL
   ``loss_type="grpo"``), group-std advantages, one iteration, AdamW at the same
-  constant lr, weight decay and clipping norm, no gradient checkpointing, no bf16.
+  constant lr, weight decay and clipping norm, no gradient checkpointing; float32
+  weights, and mixed precision on both sides or neither (r2dist's
+  ``learner.mixed_precision``, the local recipe's bfloat16, is TRL's ``bf16``).
 - Loss: checked once before timing: TRL's first step's completions and advantages
   are given to a fresh r2dist learner, and both must give the same loss and
   gradient norm (before clipping).
@@ -453,7 +455,8 @@ def trl_trainer(setup: Setup, processor, clock: StepClock, micro_batch: int, ste
     quiet = dict(report_to="none", save_strategy="no", logging_steps=10**6, disable_tqdm=True)
     conf = GRPOConfig(
         output_dir=str(args.work_dir.resolve() / "trl"), seed=args.seed, use_cpu=True,
-        max_steps=steps, bf16=False, gradient_checkpointing=False,
+        max_steps=steps, bf16=cfg.learner.mixed_precision == "bfloat16",
+        gradient_checkpointing=False,
         model_init_kwargs=model, **batch, **sampling, **loss, **optim, **quiet,
     )  # fmt: skip
     return TimedGRPOTrainer(

@@ -2,7 +2,7 @@
 
     python tools/bench_sft.py [--runs 3] [--steps 8] [--warmup 1] [--batch 16]
                               [--micro-batches 4,8,16] [--override KEY=VALUE ...]
-                              [--profile-steps 2]
+                              [--profile-steps 2] [--baseline KEY=VALUE ...]
 
 The SFT counterpart of tools/bench_grpo.py, whose helpers it imports (fair steps,
 peak RSS, the bootstrap, the Qwen2.5-VL processor, the profile, the micro-batch trial).
@@ -11,7 +11,9 @@ Held equal (the header repeats it):
 
 - Model: the ``local`` recipe's tiny Qwen2.5-VL, built by ``build_tiny`` into one HF
   directory that both sides load, float32, the recipe's attention (``sdpa_gqa``),
-  every weight trained (``model.freeze_vision`` off), no gradient checkpointing.
+  every weight trained (``model.freeze_vision`` off), no gradient checkpointing; mixed
+  precision on both sides or neither (r2dist's ``learner.mixed_precision``, the local
+  recipe's bfloat16: torch.autocast over float32 weights, which TRL's ``bf16`` is too).
 - Samples: step k of both sides is the B samples r2dist's ``step_ids`` picks for SFT
   step k, in that order (TRL's dataset holds them step by step and is read with
   ``train_sampling_strategy="sequential"``); every run starts afresh.
@@ -55,7 +57,12 @@ to ``on_step_end``. Steps alternate ABBA (TRL 0, r2dist 0, r2dist 1, TRL 1, ...)
 response and the total (prompt + image + response, padding excluded) tokens per
 second (median over steps), peak RSS in a step (``VmHWM``; both models live in the
 one process), and median(r2dist) / median(TRL) with a 95 % two-level bootstrap
-interval. ``--profile-steps`` more r2dist steps then run under cProfile, untimed.
+interval. ``--baseline KEY=VALUE`` adds a third side, r2dist with those overrides on top (what
+it ran before a change: ``learner.mixed_precision=none`` is the float32 step this
+release replaced), at its own best micro-batch, stepped inside the same ABBA (r2dist
+k, baseline k and k + 1, r2dist k + 1); reported as the speed-up baseline / r2dist
+with the same bootstrap. ``--profile-steps`` more r2dist steps then run under
+cProfile, untimed.
 The last line of output is a JSON object, also written to
 ``docs/results/bench_sft.json`` (``--result``; ``r2dist.results``).
 """
@@ -120,13 +127,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     sizes = [("batch", 16, "B: samples per optimizer step (the local recipe's sft.batch_size)")]
     p = bench_parser("bench_sft", __doc__, sizes, 1, "4,8,16", "sft.micro_batch_tokens=4096")
     p.add_argument("--lr", type=float, default=2e-3, help="constant learning rate")
+    p.add_argument("--baseline", action="append", default=[], metavar="KEY=VALUE",
+                   help="time a second r2dist side too, with these overrides on top (what r2dist "
+                   "ran before a change, e.g. learner.mixed_precision=none); repeatable")  # fmt: skip
     args = p.parse_args(argv)
     check_common(p, args, ("batch",), args.batch, "--batch")
     return args
 
 
-def r2dist_config(args: argparse.Namespace, micro_batch: int) -> Config:
-    """The ``local`` recipe set to this benchmark's shape (``--override`` comes last)."""
+def r2dist_config(args: argparse.Namespace, micro_batch: int, baseline: bool = False) -> Config:
+    """The ``local`` recipe set to this benchmark's shape (``--override`` comes last, then
+    ``--baseline`` for the baseline side)."""
     total = args.warmup + args.steps + args.profile_steps
     fixed = {
         **run_overrides(args, args.batch),
@@ -140,7 +151,8 @@ def r2dist_config(args: argparse.Namespace, micro_batch: int) -> Config:
         "model.gradient_checkpointing": "false",
         "model.freeze_vision": "false",
     }
-    return load_config("local", [*(f"{k}={v}" for k, v in fixed.items()), *args.override])
+    extra = [*args.override, *(args.baseline if baseline else [])]
+    return load_config("local", [*(f"{k}={v}" for k, v in fixed.items()), *extra])
 
 
 def prepare(args: argparse.Namespace) -> Setup:
@@ -170,11 +182,11 @@ class R2distSide:
     As in tools/bench_grpo.py, a DeepSpeed engine's process-wide ``F.linear``
     replacement (``learner.backend=deepspeed``) is active in r2dist's steps only."""
 
-    def __init__(self, setup: Setup, micro_batch: int):
+    def __init__(self, setup: Setup, micro_batch: int, baseline: bool = False):
         from r2dist.runtime.local import LocalRuntime
 
-        cfg = r2dist_config(setup.args, micro_batch)
-        self.setup, self.cfg = setup, cfg
+        cfg = r2dist_config(setup.args, micro_batch, baseline)
+        self.setup, self.cfg, self.name = setup, cfg, "baseline" if baseline else "r2dist"
         self.learner = LocalRuntime(cfg, {"train": setup.train_dir}).learner("sft", setup.model_dir)
         self.timings = Timings()
         self.first_loss, self.first_grad_norm = math.nan, math.nan
@@ -193,16 +205,12 @@ class R2distSide:
         if k == 0:
             self.first_loss, self.first_grad_norm = stats.loss, stats.grad_norm
         if not quiet:
-            print(f"r2dist step {k}: {seconds:.3f} s", file=sys.stderr, flush=True)
+            print(f"{self.name} step {k}: {seconds:.3f} s", file=sys.stderr, flush=True)
 
     def encoded(self, k: int) -> tuple[list[EncodedPrompt], list[list[int]]]:
         """Step k's prompts and responses as r2dist's learner builds them."""
         store, ids = self.learner.store, step_samples(self.setup, k)
-        responses = [
-            store.processor.encode_response(store.sft_target(s))
-            for s in store.samples("train", ids)
-        ]
-        return store.encode("train", ids), responses
+        return store.encode("train", ids), store.sft_target_ids("train", ids)
 
 
 # ----------------------------------------------------------------------------- TRL
@@ -257,9 +265,11 @@ class BatchTokens:
 @dataclass
 class StepClock(TrainerCallback):
     """Times TRL's optimizer steps and runs r2dist's between them in ABBA order
-    (as tools/bench_grpo.py's clock: after TRL's even step k, r2dist's k and k + 1)."""
+    (as tools/bench_grpo.py's clock: after TRL's even step k, r2dist's k and k + 1;
+    with a baseline side, r2dist k, baseline k and k + 1, r2dist k + 1)."""
 
     r2dist: R2distSide | None = None
+    baseline: R2distSide | None = None
     quiet: bool = False
     keep_first: bool = False  # keep step 0's micro-batches for the input check
     timings: Timings = field(default_factory=Timings)
@@ -295,9 +305,12 @@ class StepClock(TrainerCallback):
         if not self.quiet:
             print(f"TRL step {k}: {seconds:.3f} s", file=sys.stderr, flush=True)
         if self.r2dist is not None and k % 2 == 0:
-            self.r2dist.step(k, self.quiet)
+            sides = [self.r2dist, *([self.baseline] if self.baseline else [])]
+            for side in sides:
+                side.step(k, self.quiet)
             if k + 1 < state.max_steps:
-                self.r2dist.step(k + 1, self.quiet)
+                for side in reversed(sides):
+                    side.step(k + 1, self.quiet)
         settle()  # before the next step's data loading
 
 
@@ -357,7 +370,8 @@ def trl_trainer(setup: Setup, processor, clock: StepClock, micro_batch: int, ste
     quiet = dict(report_to="none", save_strategy="no", logging_steps=10**6, disable_tqdm=True)
     conf = SFTConfig(
         output_dir=str(args.work_dir.resolve() / "trl"), seed=args.seed, use_cpu=True,
-        max_steps=steps, bf16=False, gradient_checkpointing=False,
+        max_steps=steps, bf16=setup.cfg.learner.mixed_precision == "bfloat16",
+        gradient_checkpointing=False,
         model_init_kwargs=model, **batch, **data, **optim, **quiet,
     )  # fmt: skip
     trainer = TimedSFTTrainer(
@@ -386,10 +400,14 @@ def paired_run(
     clock = StepClock(quiet=quiet, keep_first=keep_first)
     trainer = trl_trainer(setup, processor, clock, micro["trl"], steps)
     clock.r2dist = R2distSide(setup, micro["r2dist"])
+    if "baseline" in micro:
+        clock.baseline = R2distSide(setup, micro["baseline"], baseline=True)
     trainer.train()
-    mine, theirs = clock.r2dist.timings.tokens, clock.timings.tokens
-    if mine != theirs:
-        raise BenchError(f"response tokens a step differ: r2dist {mine}, TRL {theirs}")
+    for side in (clock.r2dist, clock.baseline):
+        if side is not None and side.timings.tokens != clock.timings.tokens:
+            raise BenchError(
+                f"response tokens a step differ: {side.name} {side.timings.tokens}, TRL {clock.timings.tokens}"
+            )
     return clock.r2dist, clock, trainer
 
 
@@ -563,23 +581,72 @@ def report(
     }
 
 
+def baseline_micro_batch(setup: Setup) -> tuple[int, list[str]]:
+    """The baseline side's fastest micro-batch of ``--micro-batches``, by the same short
+    trial as the other sides' (alone: no TRL steps between; its first step is the warm-up)."""
+    args, trial = setup.args, {}
+    for m in args.micro_batches:
+        side = R2distSide(setup, m, baseline=True)
+        for k in range(1 + args.trial_steps):
+            side.step(k, quiet=True)
+        trial[m] = med(side.timings.step[1:])
+        del side
+        release()
+    best = min(trial, key=trial.get)
+    shown = "  ".join(f"M={m} {t:.3f}{' *' if m == best else ''}" for m, t in trial.items())
+    return best, [f"  baseline micro-batch trial ({args.trial_steps} untimed steps alone): {shown}"]
+
+
+def baseline_report(args, runs, baselines, micro_batch: int) -> dict:
+    """r2dist against its baseline side (the same runs' steps, paired as timed): the
+    speed-up baseline / r2dist with the two-level bootstrap interval."""
+    mine, before = pooled([a for a, _, _ in runs]), pooled(baselines)
+    counts = [c for _, _, cs in runs for c in cs]
+    low, high = bootstrap_ratio([(b.step, a.step) for (a, _, _), b in zip(runs, baselines, strict=True)], args.seed)
+    speedup = med(before.step) / med(mine.step)
+    rate = rates(before, counts)
+    print(
+        f"  baseline ({' '.join(args.baseline)}; micro-batch {micro_batch}): step {med(before.step):.3f} s, "
+        f"{rate[0]:.0f} response / {rate[1]:.0f} total tokens/s, peak RSS {med(before.rss_mib):.0f} MiB\n"
+        f"  speed-up baseline / r2dist = {speedup:.3f}, 95 % interval [{low:.3f}, {high:.3f}]"
+    )
+    return {
+        "baseline": args.baseline,
+        "baseline_micro_batch": micro_batch,
+        "baseline_step_s": round(med(before.step), 4),
+        "baseline_response_tokens_per_s": round(rate[0], 1),
+        "baseline_total_tokens_per_s": round(rate[1], 1),
+        "baseline_peak_rss_mib": round(med(before.rss_mib), 1),
+        "speedup": round(speedup, 3),
+        "speedup_ci95": [round(low, 3), round(high, 3)],
+        "baseline_steps_s": [[round(x, 3) for x in b.step] for b in baselines],
+    }
+
+
 def run(args: argparse.Namespace) -> dict:
     setup = prepare(args)
     processor = trl_processor(setup.model_dir)
     check, shape = check_same_work(setup, processor)
     release()
     best, trial_lines = pick_micro_batches(setup, processor, paired_run)
+    if args.baseline:
+        best["baseline"], lines = baseline_micro_batch(setup)
+        trial_lines += lines
     load0 = os.getloadavg()[0]
-    runs = []
+    runs, baselines = [], []
     for i in range(args.runs):
         side, clock, trainer = paired_run(setup, processor, best, setup.steps)
         w = args.warmup
         runs.append((side.timings.timed(w), clock.timings.timed(w), clock.counts[w:]))
+        if clock.baseline is not None:
+            baselines.append(clock.baseline.timings.timed(w))
         if i + 1 < args.runs:  # the last run's r2dist side stays for the profile
             del side, clock, trainer
             release()
     load = (load0, os.getloadavg()[0])
     result = report(args, setup, side, runs, best, shape, load, check, trial_lines)
+    if baselines:
+        result.update(baseline_report(args, runs, baselines, best["baseline"]))
     if args.profile_steps:
         dump = args.work_dir / "r2dist_sft_step.prof"
         print("\n".join(profile_r2dist(side, setup.steps, args.profile_steps, dump)))

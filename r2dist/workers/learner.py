@@ -7,6 +7,7 @@ micro-batch loss is normalised by the whole batch's counts.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
@@ -58,6 +59,16 @@ def response_logits(model, micro: SequenceBatch | SharedPrefixBatch) -> torch.Te
     if isinstance(micro, SharedPrefixBatch):
         return shared_prefix_logits(model, micro)
     return model(**micro.model_kwargs()).logits
+
+
+def forward_precision(mixed_precision: str, device: torch.device) -> contextlib.AbstractContextManager:
+    """Where the learner's forwards run: ``bfloat16`` is mixed precision, torch.autocast
+    over float32 weights (matmuls and attention in bfloat16; weights, gradients and
+    AdamW stay float32; log-probs are taken in float32, ``r2dist.algo.logprobs``), as
+    TRL's ``bf16=True`` does. Backward runs each op in its forward's dtype."""
+    if mixed_precision == "bfloat16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
 
 
 @dataclass
@@ -152,16 +163,14 @@ class Learner:
     def sft_step(self, split: str, ids: Sequence[str]) -> SFTStats:
         """One optimizer step of response-only cross-entropy over ``ids`` (this rank's rows)."""
         self._unpark()
-        samples = self.store.samples(split, ids)
-        tok = self.store.processor
-        responses = [tok.encode_response(self.store.sft_target(s)) for s in samples]
+        responses = self.store.sft_target_ids(split, ids)
         total_tokens = sum(len(r) for r in responses)  # the whole batch's, every rank
         loss_sum = 0.0
         sft = self.cfg.sft
         plan = self._micro_batches(split, ids, responses, sft.micro_batch_size, sft.micro_batch_tokens)
         for _, keep, micro in plan:
             micro = micro.to(self.device)
-            logits = self.engine(**micro.model_kwargs()).logits
+            logits = self._response_logits(self.engine, micro)
             logp = chunked_logprobs(logits, micro.response_ids, 1.0, self._chunk)
             loss = sft_loss(logp, micro.response_mask, global_num_tokens=total_tokens) * keep
             if not all_finite(loss, self.world_size):
@@ -186,7 +195,7 @@ class Learner:
         by_row: dict[int, torch.Tensor] = {}
         for rows, keep, micro in self._grpo_micro_batches(batch):
             micro = micro.to(self.device)
-            logits = response_logits(model, micro)
+            logits = self._response_logits(model, micro)
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             if keep:
                 # To the CPU: per-row log-probs travel between workers (Ray's object store).
@@ -233,7 +242,7 @@ class Learner:
         for rows, keep, micro in self._grpo_micro_batches(batch):
             micro = micro.to(self.device)
             mask = micro.response_mask
-            logits = response_logits(self.engine, micro)
+            logits = self._response_logits(self.engine, micro)
             logp = chunked_logprobs(logits, micro.response_ids, self._temperature, self._chunk)
             old = logp.detach() if old_logp is None else _scatter([old_logp[i] for i in rows], mask)
             ref = _scatter([ref_logp[i] for i in rows], mask) if ref_logp else None
@@ -317,6 +326,11 @@ class Learner:
             micro = sequence_batch([prompts[i] for i in picked], [responses[i] for i in picked], self.pad_id)
             out.append((picked, keep, micro))
         return out
+
+    def _response_logits(self, model, micro: SequenceBatch | SharedPrefixBatch) -> torch.Tensor:
+        """``response_logits`` at the learner's ``mixed_precision`` (policy and reference alike)."""
+        with forward_precision(self.cfg.learner.mixed_precision, self.device):
+            return response_logits(model, micro)
 
     @property
     def _temperature(self) -> float:

@@ -36,6 +36,8 @@ class SampleStore:
         self.data_cfg = data_cfg
         self.processor = processor
         self._encode_cached = lru_cache(maxsize=8192)(self._encode_one)
+        # An SFT run reads every sample once an epoch: its target's tokens are made once.
+        self._target_ids_cached = lru_cache(maxsize=8192)(self._target_ids_one)
 
     def samples(self, split: str, ids: Sequence[str]) -> list[Sample]:
         table = self._by_id[split]
@@ -50,6 +52,15 @@ class SampleStore:
 
     def sft_target(self, sample: Sample) -> str:
         return sft_response(sample, self.data_cfg.cot_style, self.data_cfg.decimals)
+
+    def sft_target_ids(self, split: str, ids: Sequence[str]) -> list[list[int]]:
+        """The SFT targets of ``ids`` as response token ids (closed by the end token)."""
+        return [list(self._target_ids_cached(split, i)) for i in ids]  # copies: the cache's stay intact
+
+    def _target_ids_one(self, split: str, sample_id: str) -> list[int]:
+        if self.processor is None:
+            raise RuntimeError("this SampleStore has no processor")
+        return self.processor.encode_response(self.sft_target(self._by_id[split][sample_id]))
 
     def encode(self, split: str, ids: Sequence[str]) -> list[EncodedPrompt]:
         return [self._encode_cached(split, i) for i in ids]
