@@ -292,3 +292,24 @@ def test_inspect_reports_a_bad_row_in_one_line(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "Traceback" not in err
     assert f"{out / 'samples.jsonl'}:2: field 'future': expected 6 waypoints, got 7" in err
+
+
+def test_a_split_another_run_renamed_in_first_is_used_and_the_copy_dropped(tmp_path, monkeypatch) -> None:
+    """Two sweep trials generating the same split at once: the loser's rename fails on
+    the winner's directory, and it must use that one, not fail the trial."""
+    import r2dist.data.synthetic as synthetic
+    from r2dist.train.prepare import synthetic_split
+
+    real = synthetic.generate_dataset
+    winner: list[Path] = []
+
+    def raced(out: Path, n: int, seed: int, **kwargs) -> None:
+        real(out, n, seed, **kwargs)
+        final = out.with_name(out.name.rsplit(".tmp", 1)[0])
+        real(final, n, seed, **kwargs)  # the other trial finishes first
+        winner.append(final)
+
+    monkeypatch.setattr(synthetic, "generate_dataset", raced)
+    got = synthetic_split(tmp_path, 3, 7, 64)
+    assert winner == [got] and len(load_dataset(got).samples) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == [got.name]  # no .tmp copy left

@@ -31,7 +31,12 @@ def prepare_data(cfg: Config) -> dict[str, Path]:
 
 
 def synthetic_split(cache: Path, n: int, seed: int, image_size: int) -> Path:
-    """Generate into a temporary directory, then rename: a killed run leaves no half cache."""
+    """Generate into a temporary directory, then rename: a killed run leaves no half cache.
+
+    Runs started together (a sweep's concurrent trials) may generate the same split at
+    once: the first rename wins, and the others, finding the same key's split in
+    place, drop their own copy and use it.
+    """
     from r2dist.data.synthetic import GENERATOR_VERSION, generate_dataset
 
     key = json.dumps({"v": GENERATOR_VERSION, "n": n, "seed": seed, "size": image_size})
@@ -41,7 +46,12 @@ def synthetic_split(cache: Path, n: int, seed: int, image_size: int) -> Path:
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     generate_dataset(tmp, n, seed, image_size=image_size)
-    tmp.rename(out)
+    try:
+        tmp.rename(out)
+    except OSError:
+        if not (out / "samples.jsonl").exists():
+            raise
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
