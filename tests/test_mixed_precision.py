@@ -30,11 +30,12 @@ def learner(world, stage: str, precision: str, backend: str = "torch") -> Learne
     return Learner(cfg, LearnerSpec(stage, model, splits, ref_path=model if stage == "grpo" else None))
 
 
-def linear_output_dtypes(model: torch.nn.Module) -> tuple[list[torch.dtype], list]:
-    """Records the dtype of every nn.Linear output while the hooks are in place."""
-    seen: list[torch.dtype] = []
+def linear_output_dtypes(model: torch.nn.Module) -> tuple[list[tuple[bool, torch.dtype]], list]:
+    """Records (is the LM head, output dtype) of every nn.Linear call while the hooks are in place."""
+    seen: list[tuple[bool, torch.dtype]] = []
+    head = model.get_output_embeddings()
     hooks = [
-        m.register_forward_hook(lambda _m, _i, out: seen.append(out.dtype))
+        m.register_forward_hook(lambda m, _i, out: seen.append((m is head, out.dtype)))
         for m in model.modules()
         if isinstance(m, torch.nn.Linear)
     ]
@@ -49,7 +50,8 @@ def test_bfloat16_sft_computes_in_bfloat16_and_keeps_float32_weights(world, back
     stats = mixed.sft_step("train", IDS)
     for hook in hooks:
         hook.remove()
-    assert seen and set(seen) == {torch.bfloat16}
+    # Every linear in bfloat16 but the LM head, which the loss reads: float32.
+    assert set(seen) == {(False, torch.bfloat16), (True, torch.float32)}
     params = list(mixed.engine.model.parameters())
     assert {p.dtype for p in params} == {torch.float32}
     # The same step within bfloat16's rounding (8 bits of mantissa).
@@ -63,7 +65,7 @@ def test_float32_is_the_default_and_computes_in_float32(world):
     plain.sft_step("train", IDS)
     for hook in hooks:
         hook.remove()
-    assert set(seen) == {torch.float32}
+    assert {dtype for _, dtype in seen} == {torch.float32}
 
 
 def test_bfloat16_grpo_log_probs_and_update_match_float32(world):

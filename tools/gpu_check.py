@@ -570,6 +570,9 @@ def build_config(args, out: Path):
     common = [
         *tiny,
         f"model.dtype={args.dtype}",
+        # The learner at its weights' dtype, as the GPU recipes run it (the smoke recipe
+        # inherits the local one's bfloat16 autocast, which the float32 check would blur).
+        "learner.mixed_precision=none",
         f"data.cache_dir={out / 'data'}",
         f"eval.num_samples={m['eval']}",
         "resume=none",

@@ -170,21 +170,83 @@ def sweep_compute(doc: dict[str, Any]) -> str:
 # NAME -> (result file relative to the repository, renderer)
 def bench_sft(doc: dict[str, Any]) -> str:
     """The README's SFT-against-TRL figures: step medians, the ratio and its interval,
-    tokens/s, peak RSS, and what TRL's SFTTrainer supports for this model."""
+    tokens/s, peak RSS, what TRL's SFTTrainer supports for this model, and the speed-up
+    over the baseline side when the run had one (``--baseline``)."""
     f = doc["figures"]
     lo, hi = f["ratio_ci95"]
     supports = ", ".join(f"{k.replace('_', '-')} {'yes' if v else 'no'}" for k, v in f["trl_supports"].items())
-    return (
-        f"{provenance(doc)}:\n\n"
-        "| | r2dist | TRL `SFTTrainer` |\n|---|---|---|\n"
-        f"| step, median (s) | {f['r2dist_step_s']:.3f} | {f['trl_step_s']:.3f} |\n"
-        f"| response tokens/s | {f['r2dist_response_tokens_per_s']:,.0f} | {f['trl_response_tokens_per_s']:,.0f} |\n"
-        f"| total tokens/s | {f['r2dist_total_tokens_per_s']:,.0f} | {f['trl_total_tokens_per_s']:,.0f} |\n"
-        f"| peak RSS in a step (MiB) | {f['r2dist_peak_rss_mib']:,.0f} | {f['trl_peak_rss_mib']:,.0f} |\n"
-        f"| micro-batch (best of the trial) | {f['micro_batch']['r2dist']} | {f['micro_batch']['trl']} |\n\n"
+    before = "baseline" in f
+    cols = ["r2dist", "TRL `SFTTrainer`", *([f"r2dist, `{' '.join(f['baseline'])}`"] if before else [])]
+
+    def row(name: str, key: str, spec: str) -> str:
+        cells = [f["r2dist_" + key], f["trl_" + key], *([f["baseline_" + key]] if before else [])]
+        return f"| {name} | " + " | ".join(format(c, spec) for c in cells) + " |"
+
+    micro = [f["micro_batch"]["r2dist"], f["micro_batch"]["trl"], *([f["baseline_micro_batch"]] if before else [])]
+    lines = [
+        f"{provenance(doc)}:",
+        "",
+        "| | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+        row("step, median (s)", "step_s", ".3f"),
+        row("response tokens/s", "response_tokens_per_s", ",.0f"),
+        row("total tokens/s", "total_tokens_per_s", ",.0f"),
+        row("peak RSS in a step (MiB)", "peak_rss_mib", ",.0f"),
+        "| micro-batch (best of the trial) | " + " | ".join(map(str, micro)) + " |",
+        "",
         f"Ratio r2dist / TRL {f['ratio']:.3f}, 95 % interval {lo:.3f}–{hi:.3f} over {f['pairs']} "
-        f"pairs in {f['runs']} runs. TRL 1.20 with images: {supports}.\n"
-    )
+        f"pairs in {f['runs']} runs. TRL 1.20 with images: {supports}.",
+    ]
+    if before:
+        blo, bhi = f["speedup_ci95"]
+        lines.append(
+            f"Speed-up over the baseline side (its step / r2dist's): {f['speedup']:.2f}x, "
+            f"95 % interval {blo:.2f}–{bhi:.2f}."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def bench_grpo(doc: dict[str, Any]) -> str:
+    """The README's GRPO-against-TRL figures: phases, the whole step, the ratio."""
+    f = doc["figures"]
+    lo, hi = f["ratio_ci95"]
+    mine, theirs = f["r2dist_phases_s"], f["trl_phases_s"]
+    rows = [
+        f"{provenance(doc)}:",
+        "",
+        "| median (s) | r2dist | TRL `GRPOTrainer` |",
+        "|---|---|---|",
+        f"| generation | {mine['rollout']:.3f} | {theirs['rollout']:.3f} |",
+        f"| reward + reference log-probs | {mine['reward'] + mine['ref']:.3f} | {theirs['score']:.3f} |",
+        f"| update (forward, backward, AdamW) | {mine['update']:.3f} | {theirs['update']:.3f} |",
+        f"| weight sync to rollout | {mine['sync']:.3f} | — |",
+        f"| whole step | {f['r2dist_step_s']:.3f} | {f['trl_step_s']:.3f} |",
+        f"| peak RSS in a step (MiB) | {f['r2dist_peak_rss_mib']:,.0f} | {f['trl_peak_rss_mib']:,.0f} |",
+        "",
+        f"Ratio r2dist / TRL {f['ratio']:.3f}, 95 % interval {lo:.3f}–{hi:.3f} over {f['pairs']} "
+        f"pairs in {f['runs']} runs; micro-batch r2dist {f['micro_batch']['r2dist']}, TRL "
+        f"{f['micro_batch']['trl']}.",
+    ]
+    return "\n".join(rows) + "\n"
+
+
+def bench_grpo_scaling(doc: dict[str, Any]) -> str:
+    """The README's GRPO scaling table: each point's step times, ratio and cost per sampled token."""
+    f = doc["figures"]
+    rows = [
+        f"{provenance(doc)} ({f['runs']} runs x {f['steps']} timed pairs a point):",
+        "",
+        "| G | T | P | r2dist step (s) | TRL step (s) | r2dist / TRL (95 % interval) | r2dist µs / sampled token | TRL µs / sampled token |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for p in f["points"]:
+        lo, hi = p["ratio_ci95"]
+        rows.append(
+            f"| {p['group']} | {p['tokens']} | {p['prompts']} | {p['r2dist_step_s']:.3f} | "
+            f"{p['trl_step_s']:.3f} | {p['ratio']:.3f} ({lo:.3f}–{hi:.3f}) | "
+            f"{p['r2dist_us_per_token']:.1f} | {p['trl_us_per_token']:.1f} |"
+        )
+    return "\n".join(rows) + "\n"
 
 
 def bench_overhead(doc: dict[str, Any]) -> str:
@@ -231,6 +293,8 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "sweep_summary": ("docs/results/paper_small.json", sweep_summary),
     "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
     "bench_sft": ("docs/results/bench_sft.json", bench_sft),
+    "bench_grpo": ("docs/results/bench_grpo.json", bench_grpo),
+    "bench_grpo_scaling": ("docs/results/bench_grpo_scaling.json", bench_grpo_scaling),
     "bench_overhead": ("docs/results/bench_overhead.json", bench_overhead),
     "bench_async": ("docs/results/bench_async.json", bench_async),
 }

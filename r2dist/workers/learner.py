@@ -7,7 +7,6 @@ micro-batch loss is normalised by the whole batch's counts.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import math
@@ -39,6 +38,7 @@ from r2dist.workers.distributed import (
 )
 from r2dist.workers.learner_stats import GRPOStats, SFTStats, StepStats
 from r2dist.workers.micro_batches import micro_batches
+from r2dist.workers.precision import forward_precision, keep_head_float32
 from r2dist.workers.sample_store import SampleStore
 from r2dist.workers.train_engine import (
     DeepSpeedTrainEngine,
@@ -59,16 +59,6 @@ def response_logits(model, micro: SequenceBatch | SharedPrefixBatch) -> torch.Te
     if isinstance(micro, SharedPrefixBatch):
         return shared_prefix_logits(model, micro)
     return model(**micro.model_kwargs()).logits
-
-
-def forward_precision(mixed_precision: str, device: torch.device) -> contextlib.AbstractContextManager:
-    """Where the learner's forwards run: ``bfloat16`` is mixed precision, torch.autocast
-    over float32 weights (matmuls and attention in bfloat16; weights, gradients and
-    AdamW stay float32; log-probs are taken in float32, ``r2dist.algo.logprobs``), as
-    TRL's ``bf16=True`` does. Backward runs each op in its forward's dtype."""
-    if mixed_precision == "bfloat16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
 
 
 @dataclass
@@ -145,6 +135,11 @@ class Learner:
                 self.reference = sharded_reference(self.reference, ds_config)
             else:
                 self.reference.to(self.device)
+        if lc.mixed_precision == "bfloat16":
+            # The reference may be a ZeRO-3 inference engine around its model.
+            for model in (self.engine.model, getattr(self.reference, "module", self.reference)):
+                if model is not None:
+                    keep_head_float32(model)
         self.skipped_steps = 0
         # A vLLM engine on this GPU generates while the learner waits: park the
         # ZeRO-3 partitions in CPU memory then (``after_sync``).
