@@ -626,11 +626,19 @@ def check_same_loss(setup: Setup, processor) -> tuple[dict[str, float], tuple[in
         "r2dist_grad_norm": stats.grad_norm,
         "trl_grad_norm": clock.grad_norm,
     }
-    same_loss = abs(check["r2dist_loss"] - check["trl_loss"]) <= 1e-6 + 1e-4 * abs(clock.loss)
-    same_norm = math.isclose(check["r2dist_grad_norm"], check["trl_grad_norm"], rel_tol=1e-3)
+    loss_tol, norm_tol = check_tolerances(side.ctx.cfg, 1e-4, 1e-3)
+    same_loss = abs(check["r2dist_loss"] - check["trl_loss"]) <= 1e-6 + loss_tol * abs(clock.loss)
+    same_norm = math.isclose(check["r2dist_grad_norm"], check["trl_grad_norm"], rel_tol=norm_tol)
     if not (same_loss and same_norm):
         raise BenchError(f"r2dist and TRL differ on the same completions: {check}")
     return check, shape
+
+
+def check_tolerances(cfg: Config, loss: float, grad_norm: float) -> tuple[float, float]:
+    """The relative tolerances of a bench's same-work check: ``loss`` and ``grad_norm`` in
+    float32; under bfloat16 autocast r2dist's LM head runs in float32 and TRL's in
+    bfloat16 (r2dist.workers.precision), so the two agree to bfloat16's rounding only."""
+    return (1e-3, 1e-2) if cfg.learner.mixed_precision == "bfloat16" else (loss, grad_norm)
 
 
 # ----------------------------------------------------------------------------- profile

@@ -87,6 +87,7 @@ from bench_grpo import (
     bench_parser,
     bootstrap_ratio,
     check_common,
+    check_tolerances,
     linear_as,
     med,
     peak_rss_mib,
@@ -471,8 +472,9 @@ def check_same_work(setup: Setup, processor) -> tuple[dict[str, float], tuple[in
         "r2dist_grad_norm": side.first_grad_norm,
         "trl_grad_norm": clock.first_grad_norm,
     }
-    same_loss = math.isclose(check["r2dist_loss"], check["trl_loss"], rel_tol=1e-5)
-    same_norm = math.isclose(check["r2dist_grad_norm"], check["trl_grad_norm"], rel_tol=1e-3)
+    loss_tol, norm_tol = check_tolerances(setup.cfg, 1e-5, 1e-3)
+    same_loss = math.isclose(check["r2dist_loss"], check["trl_loss"], rel_tol=loss_tol)
+    same_norm = math.isclose(check["r2dist_grad_norm"], check["trl_grad_norm"], rel_tol=norm_tol)
     if not (same_loss and same_norm):
         raise BenchError(f"r2dist and TRL differ on the same batch: {check}")
     return check, shape

@@ -285,6 +285,32 @@ def bench_async(doc: dict[str, Any]) -> str:
     return "\n".join(rows) + f"\n\nSpeed-up (k = 0 step / k = 1 step): {speed['speedup']:.2f}x (per round: {rounds}).\n"
 
 
+def sft_precision(doc: dict[str, Any]) -> str:
+    """A two-variant sweep's paired comparison: each variant's held-out stp3 L2 avg and
+    training seconds, the other variant's Δ against the baseline over seeds and per seed."""
+    f = doc["figures"]
+    base = f["baseline"]
+    rows = [
+        f"{provenance(doc)}; {len(f['seeds'])} seeds, paired with `{base}` on the same 1,000 held-out scenes:",
+        "",
+        "| variant | stp3 L2 avg (m) | seed s.d. | Δ L2 avg (m, ± s.e. over seeds) | 95 % t interval | per seed (± s.e. over scenes) | training s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, v in f["variants"].items():
+        figs, vs = v["figures"], v["vs_baseline"]["l2_m"]
+        train_s = sum(r["train_s"] for r in v["per_seed"]) / len(v["per_seed"])
+        if name == base:
+            delta = interval = per_seed = "—"
+        else:
+            delta, interval = pm_cell(vs), f"{vs['ci'][0]:+.3f} to {vs['ci'][1]:+.3f}"
+            per_seed = " / ".join(pm_cell(s) for s in vs["per_seed"])
+        rows.append(
+            f"| `{name}` | {figs['l2_avg']:.3f} | {figs['l2_avg_seed_std']:.3f} | {delta} | "
+            f"{interval} | {per_seed} | {train_s:.0f} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
@@ -294,6 +320,8 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
     "bench_sft": ("docs/results/bench_sft.json", bench_sft),
     "bench_grpo": ("docs/results/bench_grpo.json", bench_grpo),
+    "sft_precision": ("docs/results/sft_precision.json", sft_precision),
+    "sft_precision_bf16_head": ("docs/results/sft_precision_bf16_head.json", sft_precision),
     "bench_grpo_scaling": ("docs/results/bench_grpo_scaling.json", bench_grpo_scaling),
     "bench_overhead": ("docs/results/bench_overhead.json", bench_overhead),
     "bench_async": ("docs/results/bench_async.json", bench_async),
