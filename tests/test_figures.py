@@ -49,8 +49,10 @@ def test_every_renderer_has_its_result_file_and_a_block():
 def test_a_figure_typed_by_hand_is_caught():
     readme = (rf.REPO / "README.md").read_text()
     quoted = rf.blocks(readme)["local_run"]
-    assert "| 0.542 |" in quoted
-    edited = readme.replace(quoted, quoted.replace("| 0.542 |", "| 0.540 |"))
+    cell = re.search(r"\| (\d\.\d{3}) \|", quoted).group(0)  # the table's first three-decimal cell
+    typed = cell[:-3] + str((int(cell[-3]) + 1) % 10) + cell[-2:]  # its last digit changed
+    edited = readme.replace(quoted, quoted.replace(cell, typed, 1))
+    assert edited != readme
     assert rf.render_text(edited) == readme
 
 

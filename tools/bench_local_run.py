@@ -8,7 +8,7 @@ data cache is the recipe's: delete ``~/.cache/r2dist/data`` first to include
 its generation) and records: the wall time, the peak RSS of the run's process,
 the GRPO step's median time, each stage's evaluation (``summary.json``: valid
 answers, ``stp3`` L2 and collision, reward terms) and GRPO − SFT paired over the
-held-out scenes (reward over all, per-scene mean L2 over those both answer
+held-out scenes (reward over all, per-scene ``stp3`` L2 avg over those both answer
 validly), with standard errors. The README's local-run table is rendered from
 the result file (``tools/render_figures.py``).
 """
@@ -26,7 +26,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from r2dist import results
-from r2dist.sweep.report import mean_se, paired
+from r2dist.sweep.report import paired
+from r2dist.sweep.stats import mean_se
 from r2dist.tracking.keys import ACTOR_PG_LOSS, timing
 
 STAGE_KEYS = ("valid_rate", "stp3", "reward")  # what the table shows of each evaluation
@@ -61,15 +62,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.monotonic() - start
     peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # KiB on Linux
     stages = json.loads((out / "summary.json").read_text())["stages"]
-    reward, l2 = paired(per_sample(out, "grpo"), per_sample(out, "sft"))
-    r, d = mean_se(reward), mean_se(l2)
+    diffs = paired(per_sample(out, "grpo"), per_sample(out, "sft"), str(out))
+    r, d = mean_se(diffs["reward"]), mean_se(diffs["l2_avg"])
     figures = {
         "wall_s": round(wall, 1),
         "peak_rss_gb": round(peak_kib / 2**20, 2),
         "grpo_step_median_s": round(grpo_step_median(out), 2),
         "paired_grpo_minus_sft": {
             "reward": [r["mean"], r["se"]],
-            "l2_mean_per_sample_m": [d["mean"], d["se"]],
+            "l2_avg_m": [d["mean"], d["se"]],
             "n_both_valid": d["n"],
         },
         "stages": {name: {k: m[k] for k in STAGE_KEYS} for name, m in stages.items()},

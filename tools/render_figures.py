@@ -45,6 +45,8 @@ def provenance(doc: dict[str, Any]) -> str:
 def _pm(pair: list[float], digits: int = 3) -> str:
     """``[mean, s.e.]`` as ``+0.029 ± 0.012`` (a minus sign for negatives)."""
     mean, se = pair
+    if mean is None or se is None:  # no scene to pair, or only one
+        return "–"
     return f"{mean:+.{digits}f} ± {se:.{digits}f}".replace("-", "−")
 
 
@@ -73,10 +75,10 @@ def local_run(doc: dict[str, Any]) -> str:
     sft, grpo = f["stages"]["sft"]["reward"], f["stages"]["grpo"]["reward"]
     paired = f["paired_grpo_minus_sft"]
     tail = (
-        f"Paired over the {paired['n_both_valid']} scenes both answer validly, GRPO − SFT: "
-        f"{_pm(paired['reward'])} (s.e.) in reward, {_pm(paired['l2_mean_per_sample_m'])} m in "
-        f"per-sample mean L2; mean `r_acc` {sft['r_acc']:.3f} → {grpo['r_acc']:.3f}, mean "
-        f"position penalty {sft['pos']:.2f} → {grpo['pos']:.2f}."
+        f"GRPO − SFT paired scene by scene: {_pm(paired['reward'])} (s.e.) in reward over every "
+        f"held-out scene, {_pm(paired['l2_avg_m'])} m in `stp3` L2 avg over the "
+        f"{paired['n_both_valid']} both answer validly; mean `r_acc` {num_cell(sft['r_acc'])} → {num_cell(grpo['r_acc'])}, "
+        f"mean position penalty {num_cell(sft['pos'], '.2f')} → {num_cell(grpo['pos'], '.2f')}."
     )
     return "\n".join([head, "", *rows, "", tail]) + "\n"
 
@@ -236,15 +238,17 @@ def bench_grpo_scaling(doc: dict[str, Any]) -> str:
     rows = [
         f"{provenance(doc)} ({f['runs']} runs x {f['steps']} timed pairs a point):",
         "",
-        "| G | T | P | r2dist step (s) | TRL step (s) | r2dist / TRL (95 % interval) | r2dist µs / sampled token | TRL µs / sampled token |",
-        "|---|---|---|---|---|---|---|---|",
+        "| G | T | P | r2dist step (s) | TRL step (s) | r2dist / TRL (95 % interval) | r2dist µs / sampled token | TRL µs / sampled token | generation, r2dist / TRL (s) | step − generation, r2dist / TRL (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for p in f["points"]:
         lo, hi = p["ratio_ci95"]
+        gen, trl_gen = p["r2dist_phases_s"]["rollout"], p["trl_phases_s"]["rollout"]
         rows.append(
             f"| {p['group']} | {p['tokens']} | {p['prompts']} | {p['r2dist_step_s']:.3f} | "
             f"{p['trl_step_s']:.3f} | {p['ratio']:.3f} ({lo:.3f}–{hi:.3f}) | "
-            f"{p['r2dist_us_per_token']:.1f} | {p['trl_us_per_token']:.1f} |"
+            f"{p['r2dist_us_per_token']:.1f} | {p['trl_us_per_token']:.1f} | "
+            f"{gen:.3f} / {trl_gen:.3f} | {p['r2dist_step_s'] - gen:.3f} / {p['trl_step_s'] - trl_gen:.3f} |"
         )
     return "\n".join(rows) + "\n"
 
