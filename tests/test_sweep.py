@@ -41,7 +41,7 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     its last checkpoint with the schedule kept (2000 steps, lr at its floor after)."""
     path = REPO / "recipes" / "sweeps" / "rl_vs_sft.yaml"
     assert main([str(path), "--dry-run", "--out", "/tmp/x"]) == 0
-    assert "21 runs; baseline sft_2000" in capsys.readouterr().out
+    assert "30 runs; baseline sft_2000" in capsys.readouterr().out
     sweep = load_sweep(path, "/tmp/x")
     configs = sweep.configs()
     assert sweep.seeds == [0, 1, 2] and all(c.learner.prefix_sharing for c in configs.values())
@@ -53,8 +53,15 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     assert (restart.resume, restart.sft.steps, restart.sft.schedule_steps) == ("auto", 600, 0)
     assert configs["variant/grpo_lr6e-5/seed2"].grpo.lr == 6e-5
     assert configs["variant/grpo/seed2"].model.name_or_path == f"{plateau}/models/sft"
-    assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5"}
-    assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart"}
+    assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5", "format_grpo"}
+    assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart", "format_sft"}
+    # The format base: GRPO and more SFT from one short SFT stage's model, per seed.
+    short = "/tmp/x/shared/sft_format/seed1"
+    assert configs["shared/sft_format/seed1"].sft.steps == 120
+    assert configs["variant/format_grpo/seed1"].model.name_or_path == f"{short}/models/sft"
+    assert configs["variant/format_grpo/seed1"].stages == ["grpo"]
+    fmt_sft = configs["variant/format_sft/seed1"]
+    assert fmt_sft.model.name_or_path == f"{short}/models/sft" and (fmt_sft.stages, fmt_sft.sft.steps) == (["sft"], 600)
 
 
 @pytest.mark.parametrize(

@@ -17,15 +17,20 @@
 # Matched compute: 100 GRPO steps at G = 8 took 528 s with prefix sharing off at one
 # thread beside another trial (docs/ablations.md), ~380 s with it on (~1.4x faster,
 # paper_small.yaml); an SFT step took 0.62-0.68 s there, so 600 SFT steps (~390 s).
-# Estimate on the 2-core machine, two one-CPU trials at once: per seed the ladder's
-# 3,500 SFT steps ~2,300 s, the arms ~1,500 s, 7 evaluations of 1,000 scenes ~420 s
-# (~60 s each: paper_small's 86 min of wall time less its step time on two slots, over
-# its 19 runs): ~4,200 trial-seconds, so ~105 min for 3 seeds. paper_small with 3 seeds
-# and prefix sharing on is ~64 min a seed (~190 min), ~4.9 h together; with seeds 1
-# and 2 only for its shared stages and the 9 variants issue 21 item 5 names (~42 min a
-# seed), ~4.2 h together.
-# Not here yet: issue 21's "format base" (a short SFT reaching >= 50 % valid answers,
-# then GRPO against SFT from it) is two more variants from one more shared stage.
+# Those step times are float32's. The local recipe now runs the learner in bfloat16
+# autocast: 600 SFT steps took ~300 s there against ~500 s in float32
+# (docs/results/sft_precision.json), and GRPO's learner passes are faster too (not yet
+# timed at one thread). Estimate, two one-CPU trials at once: per seed the SFT of the
+# ladder, sft_format and the three SFT arms (5,420 steps) ~2,700 s, three GRPO arms
+# at most ~1,150 s, 10 evaluations of 1,000 scenes ~600 s: ~4,450 trial-seconds, so
+# ~110 min for 3 seeds.
+# 3. The "format base", an analogue of RL without SFT: the paper's base model already
+#    answers in format, the tiny random model never does (every GRPO advantage would be
+#    0). sft_format is a short SFT (120 steps, its own schedule), which in one trial run
+#    gave >= 50 % valid answers with an L2 far above the plateau's (not a result file:
+#    format_base's row of the report is the measurement). From it, at matched step
+#    seconds: format_grpo (GRPO) against format_sft (600 more SFT steps, fresh schedule),
+#    compared directly by the format_grpo_vs_format_sft contrast.
 name: rl_vs_sft
 recipe: local
 overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=true]
@@ -37,6 +42,7 @@ shared:
   sft_500: {overrides: ["stages=[sft]", sft.steps=500]}
   sft_1000: {overrides: ["stages=[sft]", sft.steps=1000]}
   sft_2000: {overrides: ["stages=[sft]", sft.steps=2000]}
+  sft_format: {overrides: ["stages=[sft]", sft.steps=120]}
 variants:
   # the ladder, each paired with the plateau candidate
   sft_500: {shared: sft_500, group: ladder}
@@ -47,8 +53,13 @@ variants:
   grpo_lr6e-5: {from: sft_2000, overrides: [grpo.lr=6.0e-5], group: arms}
   sft_more: {continue: sft_2000, overrides: [sft.steps=2600, sft.schedule_steps=2000], group: arms}
   sft_restart: {from: sft_2000, overrides: ["stages=[sft]", sft.steps=600], group: arms}
+  # RL without SFT, its analogue: from a model that answers in format but drives badly
+  format_base: {shared: sft_format, group: format}
+  format_grpo: {from: sft_format, group: format}
+  format_sft: {from: sft_format, overrides: ["stages=[sft]", sft.steps=600], group: format}
 contrasts:
   grpo_vs_sft_more: [grpo, sft_more]
   grpo_vs_sft_restart: [grpo, sft_restart]
   grpo_lr6e-5_vs_sft_more: [grpo_lr6e-5, sft_more]
   grpo_lr6e-5_vs_sft_restart: [grpo_lr6e-5, sft_restart]
+  format_grpo_vs_format_sft: [format_grpo, format_sft]
