@@ -198,7 +198,7 @@ class EvalConfig:
     protocols: list[str] = field(default_factory=lambda: ["stp3", "uniad", "autodrive_r2"])
     max_new_tokens: int = 4096
     batch_size: int = 16
-    every_n_steps: int = 0  # 0 = only at stage boundaries
+    every_n_steps: int = 0  # 0 = only at stage boundaries; N: also every N steps of SFT and of GRPO
     num_plots: int = 4
 
 

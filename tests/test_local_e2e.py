@@ -226,3 +226,16 @@ def test_killed_async_run_resumes_with_its_batch_in_flight(tmp_path, cache, four
     _same_weights(out, four_step_async_run)
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["async/staleness_max"] for r in rows if "async/staleness_max" in r] == [0, 1, 1, 1]
+
+
+def test_sft_evaluates_midway_every_n_steps(tmp_path, cache):
+    """eval.every_n_steps during SFT: the held-out metrics of the weights at steps 2 and 4
+    (the stage's end evaluates as always), logged where the sweep report's convergence
+    table reads them."""
+    out = tmp_path / "midway"
+    run_smoke(out, cache, "stages=[sft]", "sft.steps=6", "eval.every_n_steps=2", "eval.base=false")
+    rows = _rows(out)
+    evaluated = [r["step"] for r in rows if "eval/valid_rate" in r]
+    assert evaluated == [2, 4, 6]
+    assert (out / "models" / "sft_midway" / "config.json").exists()
+    assert (out / "eval" / "sft" / "metrics.json").exists()  # the final one wrote its report

@@ -58,6 +58,7 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     # The format base: GRPO and more SFT from one short SFT stage's model, per seed.
     short = "/tmp/x/shared/sft_format/seed1"
     assert configs["shared/sft_format/seed1"].sft.steps == 120
+    assert configs["shared/sft_2000/seed1"].eval.every_n_steps == 500  # the plateau's curve
     assert configs["variant/format_grpo/seed1"].model.name_or_path == f"{short}/models/sft"
     assert configs["variant/format_grpo/seed1"].stages == ["grpo"]
     fmt_sft = configs["variant/format_sft/seed1"]

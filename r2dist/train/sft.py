@@ -10,6 +10,7 @@ from r2dist.tracking.progress import stage_progress
 from r2dist.train.checkpoint import TrainerState, save_checkpoint
 from r2dist.train.context import RunContext
 from r2dist.train.data_order import step_ids
+from r2dist.train.evaluation_phase import evaluate_policy
 
 
 def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, start_step: int) -> Path:
@@ -37,6 +38,8 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
             if (step + 1) % cfg.logging.log_every == 0:
                 ctx.tracker.log(metrics, global_step)
             bar.update(1, loss=metrics[keys.SFT_LOSS], lr=stats.lr)
+            if cfg.eval.every_n_steps and (step + 1) % cfg.eval.every_n_steps == 0 and step + 1 < cfg.sft.steps:
+                evaluate_midway(ctx, learner, global_step)
             if (step + 1) % cfg.checkpoint.every_n_steps == 0 or step + 1 == cfg.sft.steps:
                 state = TrainerState("sft", step + 1, global_step)
                 save_checkpoint(ctx.output_dir, cfg.checkpoint.keep_last, learner, state)
@@ -44,3 +47,20 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
     learner.export(out)
     return out
 
+
+
+def evaluate_midway(ctx: RunContext, learner, global_step: int) -> None:
+    """Held-out metrics of the weights being trained (``eval.every_n_steps``), logged at
+    ``global_step``: so a reader can see whether SFT has converged.
+
+    SFT has no rollout engine to sync, so the weights are exported into one reused
+    directory and evaluated from there, the path the stage's final evaluation takes
+    under either runtime and engine.
+    """
+    out = ctx.output_dir / "models" / "sft_midway"
+    learner.export(out)
+    rollout = ctx.runtime.rollout(out)
+    try:
+        evaluate_policy(ctx, rollout, "sft", global_step, write=False)
+    finally:
+        rollout.shutdown()

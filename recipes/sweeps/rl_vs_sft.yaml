@@ -22,8 +22,8 @@
 # (docs/results/sft_precision.json), and GRPO's learner passes are faster too (not yet
 # timed at one thread). Estimate, two one-CPU trials at once: per seed the SFT of the
 # ladder, sft_format and the three SFT arms (5,420 steps) ~2,700 s, three GRPO arms
-# at most ~1,150 s, 10 evaluations of 1,000 scenes ~600 s: ~4,450 trial-seconds, so
-# ~110 min for 3 seeds.
+# at most ~1,150 s, 13 evaluations of 1,000 scenes ~780 s: ~4,630 trial-seconds, so
+# ~115 min for 3 seeds.
 # 3. The "format base", an analogue of RL without SFT: the paper's base model already
 #    answers in format, the tiny random model never does (every GRPO advantage would be
 #    0). sft_format is a short SFT (120 steps, its own schedule), which in one trial run
@@ -41,7 +41,7 @@ cpus_per_trial: 1
 shared:
   sft_500: {overrides: ["stages=[sft]", sft.steps=500]}
   sft_1000: {overrides: ["stages=[sft]", sft.steps=1000]}
-  sft_2000: {overrides: ["stages=[sft]", sft.steps=2000]}
+  sft_2000: {overrides: ["stages=[sft]", sft.steps=2000, eval.every_n_steps=500]}  # its held-out curve
   sft_format: {overrides: ["stages=[sft]", sft.steps=120]}
 variants:
   # the ladder, each paired with the plateau candidate
