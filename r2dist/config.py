@@ -179,7 +179,7 @@ class LearnerConfig:
     # micro-batches are then grpo.micro_batch_size // G whole groups.
     prefix_sharing: bool = False
     # none | bfloat16: the learner's forwards under torch.autocast over float32 weights
-    # (mixed precision, workers.learner.forward_precision); model.dtype=bfloat16 is the other way.
+    # (mixed precision, r2dist.workers.precision); model.dtype=bfloat16 is the other way.
     mixed_precision: str = "none"
 
 

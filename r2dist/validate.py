@@ -63,7 +63,7 @@ def choices() -> dict[str, tuple[Any, ...]]:
         "grpo.schedule": ("cosine", "constant", "linear"),
         "learner.backend": ("deepspeed", "torch"),  # learner.build_train_engine
         "learner.zero_stage": (0, 1, 2, 3),
-        "learner.mixed_precision": ("none", "bfloat16"),  # learner.forward_precision
+        "learner.mixed_precision": ("none", "bfloat16"),  # workers.precision.forward_precision
         "eval.protocols": PROTOCOLS,
         "logging.wandb_mode": ("offline", "online", "disabled"),
     }

@@ -48,7 +48,6 @@ def run_sft(ctx: RunContext, policy_path: Path | str, resume_from: Path | None, 
     return out
 
 
-
 def evaluate_midway(ctx: RunContext, learner, global_step: int) -> None:
     """Held-out metrics of the weights being trained (``eval.every_n_steps``), logged at
     ``global_step``: so a reader can see whether SFT has converged.
