@@ -9,6 +9,7 @@ import pytest
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
+from learner_batch import ADVANTAGES, BATCH, IDS
 from ray_fixtures import build_world, tiny_config
 
 import r2dist.workers.learner as learner_module
@@ -71,11 +72,6 @@ def test_packing_groups_rows_of_similar_length():
 
 
 # ----------------------------------------------------------------- the learner on both plans
-
-IDS = ["s0", "s1", "s2", "s3"]
-BATCH = GRPOBatch("train", IDS, [[120, 130, 140, 7], [150], [160, 170, 180, 190, 200], [210, 7]])
-ADVANTAGES = torch.tensor([1.0, -0.5, 0.25, -0.75])
-
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):

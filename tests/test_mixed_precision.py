@@ -6,15 +6,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+from learner_batch import ADVANTAGES, BATCH, IDS
 from ray_fixtures import build_world, tiny_config
 
 from r2dist.recipes import load_config
 from r2dist.validate import RecipeError
-from r2dist.workers.learner import GRPOBatch, Learner, LearnerSpec
-
-IDS = ["s0", "s1", "s2", "s3"]
-BATCH = GRPOBatch("train", IDS, [[120, 130, 140, 7], [150], [160, 170, 180, 190, 200], [210, 7]])
-ADVANTAGES = torch.tensor([1.0, -0.5, 0.25, -0.75])
+from r2dist.workers.learner import Learner, LearnerSpec
 
 
 @pytest.fixture(scope="module")

@@ -1,13 +1,12 @@
 """How the GRPO step's cost grows with the work: tools/bench_grpo.py along each axis.
 
-    python tools/bench_grpo_scaling.py [--group 4,8,16] [--tokens 64,128,256]
-                                       [--prompts 4,8,16] [--runs 2] [--steps 5]
+    python tools/bench_grpo_scaling.py [--group 8,4,16] [--tokens 64,128,256]
+                                       [--prompts 8,4,16] [--runs 2] [--steps 5]
                                        [--plot docs/results/bench_grpo_scaling.png]
 
 The points are the centre (the first value of each list that is also the bench's
 default: G = 8, T = 64, P = 8) and every other value of one axis with the other two at
-the centre: an axis at a time, not the full grid (7 points, not 27; about 20 minutes
-on 2 cores at the default runs and steps). Each point is one run of
+the centre: an axis at a time, not the full grid (7 points, not 27). Each point is one run of
 ``tools/bench_grpo.py`` in its own process (r2dist against TRL's ``GRPOTrainer`` on
 the same work, ABBA order, the bootstrap interval; its micro-batch trial over those of
 {16, 32, 64, 128} that divide P x G), so nothing of one point's models or caches is

@@ -58,16 +58,18 @@ class SampleStore:
         return [list(self._target_ids_cached(split, i)) for i in ids]  # copies: the cache's stay intact
 
     def _target_ids_one(self, split: str, sample_id: str) -> list[int]:
-        if self.processor is None:
-            raise RuntimeError("this SampleStore has no processor")
-        return self.processor.encode_response(self.sft_target(self._by_id[split][sample_id]))
+        return self._processor().encode_response(self.sft_target(self._by_id[split][sample_id]))
 
     def encode(self, split: str, ids: Sequence[str]) -> list[EncodedPrompt]:
         return [self._encode_cached(split, i) for i in ids]
 
     def _encode_one(self, split: str, sample_id: str) -> EncodedPrompt:
-        if self.processor is None:
-            raise RuntimeError("this SampleStore has no processor")
         sample = self._by_id[split][sample_id]
         with Image.open(self.datasets[split].root / sample.image) as image:
-            return self.processor.encode_prompt(self.messages(sample), image)
+            return self._processor().encode_prompt(self.messages(sample), image)
+
+    def _processor(self) -> VisionTextProcessor:
+        """The processor encoding needs (a store for samples alone has none)."""
+        if self.processor is None:
+            raise RuntimeError("this SampleStore has no processor")
+        return self.processor
