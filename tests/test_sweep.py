@@ -37,18 +37,20 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
 
 
 def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
-    """Each arm starts from the same seed's sft_2000: GRPO from its export, sft_more from
-    its last checkpoint with the schedule kept (2000 steps, lr at its floor after)."""
+    """Each arm starts from the same seed's sft_4000: GRPO from its export, sft_more from
+    its last checkpoint with the schedule kept (4000 steps, lr at its floor after); the
+    ladder's doubling check of it, sft_8000, runs at seed 0 only."""
     path = REPO / "recipes" / "sweeps" / "rl_vs_sft.yaml"
     assert main([str(path), "--dry-run", "--out", "/tmp/x"]) == 0
-    assert "30 runs; baseline sft_2000" in capsys.readouterr().out
+    assert "34 runs; baseline sft_4000" in capsys.readouterr().out
     sweep = load_sweep(path, "/tmp/x")
     configs = sweep.configs()
     assert sweep.seeds == [0, 1, 2] and all(c.learner.prefix_sharing for c in configs.values())
-    plateau = "/tmp/x/shared/sft_2000/seed2"
+    assert sweep.seeds_of("sft_8000") == [0] and configs["shared/sft_8000/seed0"].sft.steps == 8000
+    plateau = "/tmp/x/shared/sft_4000/seed2"
     more, restart = configs["variant/sft_more/seed2"], configs["variant/sft_restart/seed2"]
-    assert more.resume == f"{plateau}/checkpoints/step_2000" and more.stages == ["sft"]
-    assert (more.sft.steps, more.sft.schedule_steps, more.sft.lr) == (2600, 2000, restart.sft.lr)
+    assert more.resume == f"{plateau}/checkpoints/step_4000" and more.stages == ["sft"]
+    assert (more.sft.steps, more.sft.schedule_steps, more.sft.lr) == (4600, 4000, restart.sft.lr)
     assert restart.model.name_or_path == f"{plateau}/models/sft" and restart.stages == ["sft"]
     assert (restart.resume, restart.sft.steps, restart.sft.schedule_steps) == ("auto", 600, 0)
     assert configs["variant/grpo_lr6e-5/seed2"].grpo.lr == 6e-5
@@ -58,7 +60,7 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     # The format base: GRPO and more SFT from one short SFT stage's model, per seed.
     short = "/tmp/x/shared/sft_format/seed1"
     assert configs["shared/sft_format/seed1"].sft.steps == 120
-    assert configs["shared/sft_2000/seed1"].eval.every_n_steps == 500  # the plateau's curve
+    assert configs["shared/sft_4000/seed1"].eval.every_n_steps == 1000  # the plateau's curve
     assert configs["variant/format_grpo/seed1"].model.name_or_path == f"{short}/models/sft"
     assert configs["variant/format_grpo/seed1"].stages == ["grpo"]
     fmt_sft = configs["variant/format_sft/seed1"]
@@ -79,6 +81,12 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
          "from and continue exclude each other"),
         ("name: a\nrecipe: local\nbaseline: b\nvariants: {b: {continue: nope}}", "continue 'nope' is not a shared"),
         ("name: a\nrecipe: local\nbaseline: b\ncontrasts: {v: [b, c]}\nvariants: {b: {}}", "contrasts.v: two variants"),
+        ("name: a\nrecipe: local\nseeds: [0, 1]\nbaseline: b\nvariants: {b: {seeds: [0]}}",
+         "the baseline 'b' runs every seed of the sweep ([0, 1])"),
+        ("name: a\nrecipe: local\nseeds: [0, 1]\nbaseline: b\nvariants: {b: {}, c: {seeds: [2]}}",
+         "variants.c: seeds must be a non-empty list of the sweep's seeds [0, 1]; got [2]"),
+        ("name: a\nrecipe: local\nseeds: [0, 1]\nbaseline: b\nshared: {s: {seeds: [0]}}\n"
+         "variants: {b: {}, c: {from: s, seeds: [0, 1]}}", "variants.c: seeds [1] are not among the seeds of from 's'"),
     ],
 )
 def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
@@ -87,6 +95,19 @@ def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
     with pytest.raises(SweepError) as err:
         load_sweep(path, tmp_path).configs()
     assert message in str(err.value) and str(path) in str(err.value)
+
+
+def test_an_entry_with_its_own_seeds_runs_at_those_only(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "name: a\nrecipe: local\nseeds: [0, 1, 2]\nbaseline: b\n"
+        "shared: {s: {overrides: ['stages=[sft]'], seeds: [2, 0]}}\n"
+        "variants: {b: {}, c: {from: s, seeds: [2]}, d: {shared: s}}\n"
+    )
+    sweep = load_sweep(path, tmp_path)
+    assert [r.key for r in sweep.shared_runs] == ["shared/s/seed0", "shared/s/seed2"]
+    assert [r.key for r in sweep.variant_runs] == [f"variant/b/seed{k}" for k in range(3)] + ["variant/c/seed2"]
+    assert sweep.seeds_of("c") == [2] and sweep.seeds_of("d") == [0, 2] and sweep.seeds_of("b") == [0, 1, 2]
 
 
 def test_the_sweep_file_sizes_its_trials_and_the_command_line_wins(tmp_path, monkeypatch):

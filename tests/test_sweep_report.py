@@ -227,6 +227,30 @@ def test_a_contrast_pairs_two_variants_and_joins_the_family(fabricated, tmp_path
     assert "| verdict | more | sft_only | -0.200 ± 0.058 |" in markdown(report)
 
 
+def test_a_variant_at_one_seed_of_three_is_paired_over_its_scenes(fabricated, tmp_path):
+    """``once`` runs at seed 1 only, its scenes 0.2 and 0.4 above the baseline's 0: mean
+    0.3, s.e. over the two scenes 0.1 (sd 0.1414 / sqrt 2), a t test with 1 dof; the
+    contrast with ``more`` (both at seed 1: 0.2 - 0.2, 0.4 - 0.4) is 0 at that seed."""
+    sweep, out = fabricated
+    once = "  once: {continue: sft, overrides: [sft.steps=300, sft.schedule_steps=150], group: stages, seeds: [1]}\n"
+    paper = "paper: {model: M, protocol: autodrive_r2}\n"
+    (tmp_path / "o.yaml").write_text(SWEEP + once + "contrasts: {same: [once, more]}\n" + paper)
+    sweep = load_sweep(tmp_path / "o.yaml", out)
+    write_run(Path(sweep.run_of("once", 1).output_dir), "sft", {"a": 0.2, "b": 0.4})
+    report = build_report(sweep, out)
+    v = report["variants"]["once"]
+    assert v["seeds"] == [1] and [r["seed"] for r in v["per_seed"]] == [1]
+    l2 = v["vs_baseline"]["l2_m"]
+    assert (l2["mean"], l2["se"], l2["df"], l2["basis"]) == (pytest.approx(0.3), pytest.approx(0.1), 1, "scenes")
+    assert l2["robust"] is None and report["comparisons"] == 4
+    same = report["contrasts"]["same"]
+    assert same["seeds"] == [1] and same["l2_m"]["mean"] == pytest.approx(0.0)
+    text = markdown(report)
+    assert "1 variants ran at fewer seeds" in text and "(M, its `autodrive_r2` protocol)" in text
+    row = next(line for line in text.splitlines() if line.startswith("| once |"))
+    assert row.startswith("| once | stages | 1 | ")
+
+
 def test_every_run_carries_its_convergence(fabricated):
     """Loss 2 - 0.01 s logged at steps 1..150 (step 10 twice, the later record kept): the
     last 100 steps are 51..150, mean 2 - 0.01 x 100.5 = 0.995, slope -0.01. Held-out L2 at

@@ -8,7 +8,9 @@ each scene's ``stp3`` L2 average (a fixed weighting of its six waypoint errors,
 1/2/3 s values beside it, and the scene's ``stp3`` collision average. L2 and collision
 differences are over the scenes both runs answer validly, the reward difference over
 every scene. Within a seed the standard error is over scenes; with several seeds it
-is over the seeds' paired means (``r2dist.sweep.stats``). Holm's correction over the
+is over the seeds' paired means (``r2dist.sweep.stats``). A variant run at fewer seeds
+than the sweep is paired at its own seeds (at one seed, over scenes: the evaluation's
+noise only), and each row says how many it has. Holm's correction over the
 report's comparisons decides "ours" and "agrees".
 
 One reward for all: every variant's answers are scored with the baseline's
@@ -225,7 +227,7 @@ def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
     report: dict[str, Any] = {
         "sweep": sweep.name, "baseline": sweep.baseline, "seeds": sweep.seeds,
         "paired_on": {"quantity": f"per-scene {PROTOCOL} L2 avg", "waypoint_weights": stp3_weights()},
-        "alpha": stats.ALPHA, "correction": "holm",
+        "alpha": stats.ALPHA, "correction": "holm", "paper": sweep.paper,
     }  # fmt: skip
     yardstick = sweep.config(sweep.run_of(sweep.baseline, sweep.seeds[0])).reward
     report["reward_weights"] = dict(yardstick.weights)
@@ -243,10 +245,10 @@ def build_report(sweep: Sweep, out: Path) -> dict[str, Any]:
 
 
 def _variant(sweep: Sweep, name: str, base_rows: dict[int, dict], yardstick: RewardConfig) -> dict[str, Any]:
-    """One variant's figures, runs and paired differences over the sweep's seeds."""
+    """One variant's figures, runs and paired differences over the seeds it ran at."""
     variant = sweep.variants[name]
     per_seed, by_seed = [], {q: [] for q in ("reward", *FIGURES)}
-    for seed in sweep.seeds:
+    for seed in sweep.seeds_of(name):
         run_dir = Path(sweep.run_of(name, seed).output_dir)
         figures, rows = run_figures(run_dir, yardstick)
         figures.update(seed=seed, run_dir=str(run_dir), convergence=convergence(run_dir, figures["stage"]))
@@ -260,6 +262,7 @@ def _variant(sweep: Sweep, name: str, base_rows: dict[int, dict], yardstick: Rew
         "group": variant.group,
         "paper_l2": variant.paper_l2,
         "start": variant.start,
+        "seeds": sweep.seeds_of(name),
         "figures": _over_seeds(per_seed),
         "per_seed": per_seed,
         "vs_baseline": {
@@ -273,13 +276,13 @@ def _variant(sweep: Sweep, name: str, base_rows: dict[int, dict], yardstick: Rew
 
 def _contrast(sweep: Sweep, a: str, b: str) -> dict[str, Any]:
     """Variant ``a``'s per-scene stp3 L2 avg minus ``b``'s, paired within each seed, then
-    over seeds as a variant's difference to the baseline is."""
+    over the seeds both ran at as a variant's difference to the baseline is."""
     by_seed = []
-    for seed in sweep.seeds:
+    for seed in (s for s in sweep.seeds_of(a) if s in sweep.seeds_of(b)):
         ours, theirs = (Path(sweep.run_of(n, seed).output_dir) for n in (a, b))
         diffs = paired(run_figures(ours)[1], run_figures(theirs)[1], f"{ours} against {theirs}")
         by_seed.append({"seed": seed, **stats.within_seed(diffs["l2_avg"])})
-    return {"a": a, "b": b, "l2_m": stats.across_seeds(by_seed)}
+    return {"a": a, "b": b, "seeds": [s["seed"] for s in by_seed], "l2_m": stats.across_seeds(by_seed)}
 
 
 def _over_seeds(per_seed: list[dict]) -> dict[str, Any]:
@@ -349,6 +352,13 @@ def header(report: dict[str, Any]) -> str:
             f"{len(seeds) - 1} degrees of freedom; robust: every seed beyond two of its own "
             "per-scene standard errors, all of one sign."
         )
+        fewer = sorted(n for n, v in report["variants"].items() if len(_seeds(report, v)) < len(seeds))
+        if fewer:
+            noise += (
+                f" {len(fewer)} variants ran at fewer seeds (the seeds column): each is paired at "
+                "its own seeds, and one at a single seed has ± and p over scenes, the "
+                "evaluation's noise only, so its call can be overconfident."
+            )
     level = int(round(100 * (1 - report["alpha"])))
     return (
         f"Paired with `{report['baseline']}` on the same held-out scenes. Δ L2 is the paired "
@@ -357,8 +367,19 @@ def header(report: dict[str, Any]) -> str:
         "the scenes both runs answer validly; Δ collision likewise (percentage points). "
         f"{noise} CI: {level} %. The report makes {report['comparisons']} comparisons of L2; "
         f"p (Holm) is each one's p-value under Holm's correction over them, and \"ours\" and "
-        f"\"agrees\" count a difference only when it is below {report['alpha']}.\n"
+        f"\"agrees\" count a difference only when it is below {report['alpha']}."
+        f"{_paper_note(report.get('paper'))}\n"
     )
+
+
+def _paper_note(paper: Mapping[str, Any] | None) -> str:
+    """What the paper L2 column is: another model, data set and protocol, so only its
+    direction (its row against its baseline) is compared."""
+    if not paper:
+        return ""
+    what = ", ".join(f"{paper[k]}" for k in ("model", "data", "metric") if k in paper)
+    protocol = f", its `{paper['protocol']}` protocol" if "protocol" in paper else ""
+    return f" Paper L2 is the paper's table ({what}{protocol}): compare its direction, not its value."
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -366,7 +387,7 @@ def markdown(report: dict[str, Any]) -> str:
     and each run's convergence."""
     several = len(report["seeds"]) > 1
     head = (
-        "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg |"
+        "| variant | group |" + (" seeds |" if several else "") + " L2 1 s | L2 2 s | L2 3 s | L2 avg |"
         + (" L2 avg seed s.d. |" if several else "")
         + " collision avg | reward (baseline's) | Δ reward (± s.e.) | Δ L2 m (± s.e.) | CI |"
         " p (Holm) | ours |" + (" Δ L2 m per seed (± s.e.) | robust |" if several else "")
@@ -406,7 +427,7 @@ def _cells(report: dict[str, Any], name: str, v: dict, several: bool) -> list[st
     ours = "" if baseline or l2["mean"] is None else arrow(l2["mean"]) if v["significant"] else "≈"
     robust = "" if baseline or l2.get("robust") is None else "yes" if l2["robust"] else "no"
     return [
-        name, v["group"], *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+        name, v["group"], *([str(len(_seeds(report, v)))] if several else []), *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
         *([num_cell(f.get("l2_avg_seed_std"))] if several else []),
         num_cell(f["collision_avg"], ".2f"), num_cell(f["reward"]),
         pm_cell(d["reward"]), pm_cell(l2), _ci(l2), "" if baseline else num_cell(l2.get("p_holm"), ".3g"), ours,
@@ -415,6 +436,11 @@ def _cells(report: dict[str, Any], name: str, v: dict, several: bool) -> list[st
         num_cell(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
         num_cell(f["train_steps"], ".0f"), num_cell(f["train_s"], ".0f"),
     ]  # fmt: skip
+
+
+def _seeds(report: dict[str, Any], v: dict) -> list[int]:
+    """The seeds a variant ran at (a report written before per-variant seeds: all)."""
+    return v.get("seeds", report["seeds"])
 
 
 def convergence_table(report: dict[str, Any]) -> str:

@@ -3,7 +3,7 @@
     name: paper_small
     recipe: local                      # default recipe of every entry
     overrides: [data.synthetic_eval=1000]   # added to every run
-    seeds: [0]                         # every shared stage and variant runs once per seed
+    seeds: [0, 1, 2]                   # each shared stage and variant runs once per seed
     baseline: sft_grpo                 # what the report pairs every variant with
     contrasts: {rl_vs_sft: [sft_grpo, sft_only]}   # also paired directly: a minus b
     max_concurrent: 2                  # trials at once (default 1; --max-concurrent wins)
@@ -16,6 +16,7 @@
       sft_grpo: {from: sft}            # stages=[grpo] from the shared run's SFT model
       no_pos: {from: sft, overrides: [reward.weights.pos=0], group: rewards, paper_l2: 0.53}
       sft_more: {continue: sft, overrides: [sft.steps=1600, sft.schedule_steps=600]}
+      no_tem: {from: sft, overrides: [reward.weights.tem=0], seeds: [0]}   # fewer seeds
 
 A variant with ``from`` starts GRPO from that shared run's exported SFT model
 (its KL reference too); its own overrides come last, so ``stages=[sft]`` there
@@ -25,6 +26,10 @@ with ``continue`` instead resumes the shared run's last checkpoint
 schedule position, so its overrides give the new length (``sft.steps``) and,
 to keep the old schedule's end rather than stretch it, ``sft.schedule_steps``. Every run of a seed uses the same held-out scenes, the
 recipe's evaluation split. ``group`` and ``paper_l2`` are for the report only.
+
+An entry's own ``seeds`` (a subset of the sweep's) runs it at those seeds only, so a
+sweep can spend its seeds on the comparisons that need them; the baseline runs every
+seed, and a variant's seeds must be among those of the shared run it starts from.
 """
 
 from __future__ import annotations
@@ -44,8 +49,8 @@ SPEC_KEYS = {
     "name", "recipe", "overrides", "seeds", "baseline", "shared", "variants", "paper",
     "max_concurrent", "cpus_per_trial", "contrasts",
 }  # fmt: skip
-SHARED_KEYS = {"recipe", "overrides"}
-VARIANT_KEYS = {"recipe", "overrides", "from", "continue", "shared", "group", "paper_l2"}
+SHARED_KEYS = {"recipe", "overrides", "seeds"}
+VARIANT_KEYS = {"recipe", "overrides", "from", "continue", "shared", "group", "paper_l2", "seeds"}
 STARTS = ("from", "continue", "shared")  # at most one: where a variant's run begins
 
 
@@ -76,6 +81,7 @@ class Variant:
     paper_l2: float | None
     shared: str | None  # reported from this shared run (it trains nothing of its own)
     start: str | None = None  # the shared run this variant's run starts from (from/continue)
+    seeds: tuple[int, ...] = ()  # the seeds it runs at (the sweep's, or its own subset)
 
 
 @dataclass
@@ -91,6 +97,10 @@ class Sweep:
     max_concurrent: int = 1  # what the sweep was sized for on its machine
     cpus_per_trial: float = 2.0
     contrasts: dict[str, tuple[str, str]] = field(default_factory=dict)  # name: (a, b), a - b
+
+    def seeds_of(self, variant: str) -> list[int]:
+        """The seeds ``variant`` ran at."""
+        return list(self.variants[variant].seeds)
 
     def shared_run(self, name: str, seed: int) -> Run:
         """The shared stage ``name``'s run at ``seed``."""
@@ -134,6 +144,7 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
     if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) for s in seeds)):
         raise SweepError(f"{path}: seeds must be a non-empty list of integers; got {seeds!r}")
     shared = raw.get("shared") or {}
+    shared_seeds: dict[str, list[int]] = {}
     sweep = Sweep(
         str(raw["name"]), path, seeds, str(raw["baseline"]), paper=dict(raw.get("paper") or {}),
         max_concurrent=_positive(raw, "max_concurrent", 1, int, path),
@@ -142,7 +153,8 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
     for name, entry in shared.items():
         where = f"{path}: shared.{name}"
         entry = _entry(entry, SHARED_KEYS, where)
-        for seed in seeds:
+        shared_seeds[name] = _own_seeds(entry, seeds, where)
+        for seed in shared_seeds[name]:
             sweep.shared_runs.append(
                 _run("shared", name, seed, entry.get("recipe", raw["recipe"]), common,
                      _overrides(entry.get("overrides", []), where), out)
@@ -156,12 +168,21 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
         for ref in starts:
             if entry[ref] not in shared:
                 raise SweepError(f"{where}: {ref} '{entry[ref]}' is not a shared stage ({sorted(shared)})")
+        # a shared stage's own evaluation runs at that stage's seeds unless it names fewer
+        default = {"seeds": shared_seeds[entry["shared"]]} if "shared" in entry else {}
+        own_seeds = _own_seeds({**default, **entry}, seeds, where)
+        for ref in starts:
+            missing = sorted(set(own_seeds) - set(shared_seeds[entry[ref]]))
+            if missing:
+                raise SweepError(f"{where}: seeds {missing} are not among the seeds of {ref} '{entry[ref]}'")
         paper_l2 = entry.get("paper_l2")
         origin = entry.get("from", entry.get("continue"))
-        sweep.variants[name] = Variant(name, str(entry.get("group", "")), paper_l2, entry.get("shared"), origin)
+        sweep.variants[name] = Variant(
+            name, str(entry.get("group", "")), paper_l2, entry.get("shared"), origin, tuple(own_seeds)
+        )
         if "shared" in entry:
             continue
-        for seed in seeds:
+        for seed in own_seeds:
             start = _start(sweep, entry, seed)
             own = start + _overrides(entry.get("overrides", []), where)
             sweep.variant_runs.append(
@@ -169,6 +190,8 @@ def load_sweep(path: str | Path, out: str | Path) -> Sweep:
             )
     if sweep.baseline not in sweep.variants:
         raise SweepError(f"{path}: baseline '{sweep.baseline}' is not a variant ({sorted(sweep.variants)})")
+    if list(sweep.variants[sweep.baseline].seeds) != seeds:
+        raise SweepError(f"{path}: the baseline '{sweep.baseline}' runs every seed of the sweep ({seeds})")
     sweep.contrasts = _contrasts(raw.get("contrasts") or {}, sweep.variants, path)
     return sweep
 
@@ -181,8 +204,18 @@ def _contrasts(raw: Any, variants: Mapping[str, Variant], path: Path) -> dict[st
     for name, pair in raw.items():
         if not (isinstance(pair, list) and len(pair) == 2 and all(p in variants for p in pair)):
             raise SweepError(f"{path}: contrasts.{name}: two variants of {sorted(variants)}; got {pair!r}")
+        if not set(variants[pair[0]].seeds) & set(variants[pair[1]].seeds):
+            raise SweepError(f"{path}: contrasts.{name}: {pair[0]} and {pair[1]} share no seed")
         out[str(name)] = (pair[0], pair[1])
     return out
+
+
+def _own_seeds(entry: Mapping, seeds: list[int], where: str) -> list[int]:
+    """An entry's seeds: its own ``seeds`` (a subset of the sweep's, in the sweep's order) or all."""
+    own = entry.get("seeds", seeds)
+    if not (isinstance(own, list) and own and all(isinstance(s, int) and s in seeds for s in own)):
+        raise SweepError(f"{where}: seeds must be a non-empty list of the sweep's seeds {seeds}; got {own!r}")
+    return [s for s in seeds if s in own]
 
 
 def _start(sweep: Sweep, entry: Mapping, seed: int) -> list[str]:

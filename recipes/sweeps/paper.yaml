@@ -7,7 +7,7 @@ recipe: grpo_7b
 overrides: [eval.base=false]
 seeds: [0]
 baseline: sft_grpo
-paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m)}
+paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m), protocol: autodrive_r2}
 shared:
   sft: {recipe: sft_7b}
   sft_no_structure: {recipe: sft_7b, overrides: [data.cot_style=no_structure]}

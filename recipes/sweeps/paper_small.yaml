@@ -2,20 +2,25 @@
 #   python -m r2dist.sweep recipes/sweeps/paper_small.yaml
 # Every variant is evaluated on the same 1,000 held-out synthetic scenes and paired with
 # sft_grpo (the local recipe: SFT 600 steps, then GRPO 100 steps with G = 8).
-# Ran end to end in 86 min on the 2-core machine: docs/ablations.md.
+# Seeds: 0, 1 and 2 for the shared SFT stages and for the variants whose seed-0 calls
+# looked beyond the evaluation's noise in the earlier one-seed run (docs/ablations.md);
+# seed 0 only for the rest, whose rows the report marks as one seed. RL from the base
+# model is not here: the tiny random model never answers in format, so its GRPO has no
+# signal; rl_vs_sft.yaml's format group is the analogue (GRPO from a short SFT stage).
+# Time, an estimate (two one-CPU trials at once): 9 SFT stages of 600 steps at ~0.36 s a
+# step (rl_vs_sft's first pass) and 32 trials of ~7 min each (100 GRPO steps and an
+# evaluation of 1,000 scenes; not yet timed on this code): ~2 h of wall time. The run's
+# own times are in its report (train s per trial).
 name: paper_small
 recipe: local
-# learner.prefix_sharing is pinned off: the results in docs/ablations.md ran before the
-# local recipe turned it on; with it on, GRPO trials are ~1.4x faster and their numbers
-# equal these to float rounding, not bit for bit.
-overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=false]
-seeds: [0]
+overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=true]
+seeds: [0, 1, 2]
 baseline: sft_grpo
 # Two one-CPU trials at once: on 2 cores at this model size that is ~1.4x the throughput
 # of one two-thread trial (the small matmuls do not keep two threads busy).
 max_concurrent: 2
 cpus_per_trial: 1
-paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m)}
+paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m), protocol: autodrive_r2}
 shared:
   sft: {overrides: ["stages=[sft]"]}
   # The local recipe's brief chain without its step labels / without its check step: the
@@ -25,26 +30,27 @@ shared:
 variants:
   # training stages
   sft_only: {shared: sft, group: stages, paper_l2: 0.27}
-  grpo_from_base: {overrides: ["stages=[grpo]"], group: stages, paper_l2: 0.33}
   sft_grpo: {from: sft, group: stages, paper_l2: 0.19}
-  # SFT continued instead of GRPO, for the GRPO stage's compute matched by wall clock on
-  # this machine: 100 GRPO steps take ~300 s, an SFT step ~0.29 s, so ~1,000 more steps.
-  sft_continued: {from: sft, overrides: ["stages=[sft]", sft.steps=1000, sft.warmup_steps=0], group: stages}
+  # SFT again from the SFT model instead of GRPO (a fresh AdamW and the local recipe's
+  # schedule, as rl_vs_sft's sft_restart), for about the GRPO stage's step seconds (600
+  # steps, as there; the report's train s column shows how close they came)
+  sft_continued: {from: sft, overrides: ["stages=[sft]", sft.steps=600], group: stages}
   # SFT data (then GRPO, as in the paper)
   grpo_no_structure: {from: sft_no_structure, group: sft_data, paper_l2: 0.25}
   grpo_no_reflection: {from: sft_no_reflection, group: sft_data, paper_l2: 0.23}
   # each reward term removed
   no_pos: {from: sft, overrides: [reward.weights.pos=0], group: reward_terms, paper_l2: 0.53}
-  no_ste: {from: sft, overrides: [reward.weights.ste=0], group: reward_terms, paper_l2: 0.21}
-  no_vel: {from: sft, overrides: [reward.weights.vel=0], group: reward_terms, paper_l2: 0.22}
-  no_tem: {from: sft, overrides: [reward.weights.tem=0], group: reward_terms, paper_l2: 0.24}
+  no_ste: {from: sft, seeds: [0], overrides: [reward.weights.ste=0], group: reward_terms, paper_l2: 0.21}
+  no_vel: {from: sft, seeds: [0], overrides: [reward.weights.vel=0], group: reward_terms, paper_l2: 0.22}
+  no_tem: {from: sft, seeds: [0], overrides: [reward.weights.tem=0], group: reward_terms, paper_l2: 0.24}
   # hyperparameters
   lambda_decaying:
     from: sft
     overrides: [reward.weights.pos=0.4, reward.weights.ste=0.3, reward.weights.vel=0.2, reward.weights.tem=0.1]
     group: lambda
     paper_l2: 0.22
-  beta_0.02: {from: sft, overrides: [algorithm.kl_coef=0.02], group: beta, paper_l2: 0.21}
+    seeds: [0]
+  beta_0.02: {from: sft, seeds: [0], overrides: [algorithm.kl_coef=0.02], group: beta, paper_l2: 0.21}
   beta_0.06: {from: sft, overrides: [algorithm.kl_coef=0.06], group: beta, paper_l2: 0.20}
   G2: {from: sft, overrides: [rollout.group_size=2], group: group_size, paper_l2: 0.23}
   G4: {from: sft, overrides: [rollout.group_size=4], group: group_size, paper_l2: 0.20}
