@@ -3,6 +3,7 @@ sweep on Ray Tune (smoke recipe) that is killed, resumed and reported."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -178,6 +179,33 @@ def test_a_killed_sweep_resumes_keeps_finished_trials_and_reports(tmp_path):
     grpo = report["variants"]["grpo"]["figures"]
     assert grpo["train_steps"] == 2 and grpo["train_s"] > 0  # the smoke recipe's 2 GRPO steps
     assert sorted(p.name for p in out.glob("ablation_*.png")) == ["ablation_beta.png", "ablation_stages.png"]
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_stops_before_its_next_phase(tmp_path):
+    """Ctrl+C in the shared phase: Tune saves its state and returns without an error, and
+    the sweep must stop rather than start variants whose start models were never written."""
+    slow = tmp_path / "slow.yaml"  # a shared stage long enough to interrupt mid-training
+    slow.write_text(SMOKE.read_text().replace('["stages=[sft]"]', '["stages=[sft]", sft.steps=400]'))
+    out = tmp_path / "sweep"
+    metrics = out / "shared" / "sft" / "seed0" / "metrics.jsonl"
+    proc = subprocess.Popen(
+        [*sweep_command(out)[:3], str(slow), *sweep_command(out)[4:]], cwd=REPO, env=env(),
+        start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + TIMEOUT_S
+    try:
+        while not (metrics.exists() and metrics.read_text().strip()):
+            assert proc.poll() is None and time.monotonic() < deadline, "the shared stage never trained"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)  # the driver only, as Tune's message asks
+        _, stderr = proc.communicate(timeout=TIMEOUT_S)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # any Ray process left behind
+    assert proc.returncode == 1, stderr[-3000:]
+    assert "sweep phase 'shared' was interrupted with 1 of 1 run(s) unfinished (shared/sft/seed0)" in stderr
+    assert not (out / "trials").exists() and not (out / "tune" / "variants").exists()
 
 
 def test_resuming_an_edited_sweep_names_the_changed_runs_instead_of_running_the_old_ones(tmp_path):

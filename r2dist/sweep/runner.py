@@ -122,3 +122,12 @@ def _run_phase(
     if failed:
         names = ", ".join(f"{r.config['run']['key']} ({r.path})" for r in failed)
         raise SweepRunError(f"sweep phase '{phase}': {len(failed)} trial(s) failed: {names}")
+    # On Ctrl+C Tune saves its state and returns from fit() without an error (and counts
+    # the stopped trials as terminated): the next phase would start from shared runs that
+    # never finished. A finished run is one that wrote its summary.
+    unfinished = [r.key for r in runs if not (Path(r.output_dir) / "summary.json").exists()]
+    if unfinished:
+        raise SweepRunError(
+            f"sweep phase '{phase}' was interrupted with {len(unfinished)} of {len(runs)} run(s) "
+            f"unfinished ({', '.join(unfinished)}); run the same command again to resume"
+        )
