@@ -97,7 +97,7 @@ def previous_sweep_table(report: dict[str, Any]) -> str:
     Goes when that sweep is re-run with the current report code."""
     head = (
         "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | reward (baseline's) |"
-        " Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 | paper | agrees | steps | train s |"
+        " Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 (autodrive_r2) | paper | agrees | steps | train s |"
     )
     lines = [head, "|" + "---|" * head.count(" |")]
     for name, v in report["variants"].items():
@@ -121,7 +121,7 @@ def sweep_summary(doc: dict[str, Any]) -> str:
     rows = [
         f"{provenance(doc)}; the result file is {source}.",
         "",
-        "| variant | L2 avg (m) | Δ L2 vs SFT + GRPO (± s.e.) | ours | paper L2 | agrees |",
+        "| variant | stp3 L2 avg (m) | Δ L2 vs SFT + GRPO (± s.e.) | ours | paper L2 (its autodrive_r2 protocol) | agrees |",
         "|---|---|---|---|---|---|",
     ]
     for name, v in report["variants"].items():
