@@ -43,7 +43,7 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     ladder's doubling check of it, sft_8000, runs at seed 0 only."""
     path = REPO / "recipes" / "sweeps" / "rl_vs_sft.yaml"
     assert main([str(path), "--dry-run", "--out", "/tmp/x"]) == 0
-    assert "34 runs; baseline sft_4000" in capsys.readouterr().out
+    assert "39 runs; baseline sft_4000" in capsys.readouterr().out
     sweep = load_sweep(path, "/tmp/x")
     configs = sweep.configs()
     assert sweep.seeds == [0, 1, 2] and all(c.learner.prefix_sharing for c in configs.values())
@@ -66,6 +66,11 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     assert configs["variant/format_grpo/seed1"].stages == ["grpo"]
     fmt_sft = configs["variant/format_sft/seed1"]
     assert fmt_sft.model.name_or_path == f"{short}/models/sft" and (fmt_sft.stages, fmt_sft.sft.steps) == (["sft"], 600)
+    # The levers: one setting each changed from grpo's, at seed 0 only.
+    levers = {n for n, v in sweep.variants.items() if v.group == "levers"}
+    assert len(levers) == 5 and all(sweep.seeds_of(n) == [0] for n in levers)
+    assert configs["variant/lever_G16/seed0"].rollout.group_size == 16
+    assert configs["variant/lever_pos_only/seed0"].reward.weights == {"pos": 1.0, "ste": 0, "vel": 0, "tem": 0}
 
 
 @pytest.mark.parametrize(

@@ -29,6 +29,10 @@
 #    format_base's row of the report is the measurement). From it, at matched step
 #    seconds: format_grpo (GRPO) against format_sft (600 more SFT steps, fresh schedule),
 #    compared directly by the format_grpo_vs_format_sft contrast.
+# 4. The levers the paper names, each changed alone on grpo at the plateau, seed 0 only
+#    (a diagnosis of why GRPO wins or loses there, not a tuning of it; the report marks
+#    them one seed): group size 16, no KL penalty, the position term alone, sampling
+#    temperature 1.0, and the plateau's own lr 2e-4. ~40 min more of trial time.
 name: rl_vs_sft
 recipe: local
 overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=true]
@@ -60,6 +64,16 @@ variants:
   format_base: {shared: sft_format, group: format}
   format_grpo: {from: sft_format, group: format}
   format_sft: {from: sft_format, overrides: ["stages=[sft]", sft.steps=600], group: format}
+  # the levers, one at a time from grpo's settings
+  lever_G16: {from: sft_4000, overrides: [rollout.group_size=16], group: levers, seeds: [0]}
+  lever_kl0: {from: sft_4000, overrides: [algorithm.kl_coef=0.0], group: levers, seeds: [0]}
+  lever_pos_only:
+    from: sft_4000
+    overrides: [reward.weights.ste=0, reward.weights.vel=0, reward.weights.tem=0]
+    group: levers
+    seeds: [0]
+  lever_temp1.0: {from: sft_4000, overrides: [rollout.temperature=1.0], group: levers, seeds: [0]}
+  lever_lr2e-4: {from: sft_4000, overrides: [grpo.lr=2.0e-4], group: levers, seeds: [0]}
 contrasts:
   grpo_vs_sft_more: [grpo, sft_more]
   grpo_vs_sft_restart: [grpo, sft_restart]
