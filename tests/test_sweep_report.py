@@ -12,6 +12,7 @@ import pytest
 from r2dist.sweep import stats
 from r2dist.sweep.report import (
     ReportError,
+    arm_curve,
     build_report,
     convergence,
     load_rows,
@@ -264,6 +265,9 @@ def test_every_run_carries_its_convergence(fabricated):
     report = write_report(sweep, out)
     more = report["variants"]["more"]["per_seed"][0]
     assert more["start_point"]["train_s"] == 75.0 and more["start_point"]["l2_avg"] == 0.5
+    # its lineage: the shared SFT run's curve (one evaluation, at its end), then its own
+    # evaluation after its 75 s, on the clock that began with the SFT run
+    assert arm_curve(more) == [(75.0, 0.5), (150.0, pytest.approx(0.2))]
     assert "| more | 0 | sft | 0.995 | -1.00e-02 |" in (out / "report.md").read_text()
     assert (out / "convergence_stages.png").stat().st_size > 0
 

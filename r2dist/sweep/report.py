@@ -192,9 +192,13 @@ def held_out_curve(steps: Mapping[int, dict]) -> list[dict[str, float | None]]:
 
 def end_point(run_dir: Path) -> dict[str, Any]:
     """Where a run ended: its training seconds and its last evaluation's stp3 L2 avg (the
-    point a variant started from it begins at)."""
+    point a variant started from it begins at), with its held-out curve up to there."""
     l2 = _summary(run_dir)[last_stage(run_dir)][PROTOCOL].get("l2_avg")
-    return {"run_dir": str(run_dir), "train_s": train_compute(run_dir / "metrics.jsonl")["train_s"], "l2_avg": l2}
+    metrics = run_dir / "metrics.jsonl"
+    return {
+        "run_dir": str(run_dir), "train_s": train_compute(metrics)["train_s"], "l2_avg": l2,
+        "evals": held_out_curve(step_records(metrics)),
+    }  # fmt: skip
 
 
 def scene_figures(row: dict) -> dict[str, float]:
@@ -549,12 +553,15 @@ def plot_curves(curves: Mapping[str, Sequence[Curve]], path: Path, title: str = 
 
 def arm_curve(run: dict[str, Any]) -> list[tuple[float, float]]:
     """A run's (seconds, L2) points on the clock of its lineage: a run started from a shared
-    run begins at that run's end (its seconds and final held-out L2)."""
+    run follows that run's held-out curve to its end (its seconds and final held-out L2),
+    so a plot shows whether the start had flattened before the arm began."""
     start = run.get("start_point")
     offset = start["train_s"] if start else 0.0
-    points = [(offset, start["l2_avg"])] if start else []
+    points = [(e["train_s"], e["l2_avg"]) for e in start.get("evals", [])] if start else []
+    points += [(offset, start["l2_avg"])] if start else []
     points += [(offset + e["train_s"], e["l2_avg"]) for e in run["convergence"]["evals"]]
-    return [(x, y) for x, y in points if y is not None]
+    kept = [(x, y) for x, y in points if y is not None]
+    return [p for i, p in enumerate(kept) if i == 0 or p != kept[i - 1]]
 
 
 def convergence_plots(report: dict[str, Any], out: Path) -> list[Path]:
