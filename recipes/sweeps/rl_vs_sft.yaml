@@ -19,9 +19,11 @@
 #    directly), counted only when all three seeds agree (the report's "robust").
 # Matched compute: 600 SFT steps against 100 GRPO steps at G = 8, both with the local
 # recipe's bfloat16 autocast and prefix sharing; the report's train s column shows how
-# close they came. Time, two one-CPU trials at once: an SFT step took ~0.36 s in the
-# first pass, so the ladder is ~2.4 h of trial time (sft_8000 alone ~50 min), the
-# 18 arm trials ~1.8 h: ~2.1 h of wall time.
+# close they came. Time, an estimate for two one-CPU trials at once: an SFT step took
+# ~0.36 s early in the first pass, so the ladder is ~2.4 h of trial time (sft_8000
+# alone ~50 min), the 18 arm and 5 lever trials ~2.3 h: ~2.4 h of wall time. The same
+# steps later took up to twice as long on the same machine (its neighbours' load); the
+# report's train s column has each trial's own.
 # 3. The "format base", an analogue of RL without SFT: the paper's base model already
 #    answers in format, the tiny random model never does (every GRPO advantage would be
 #    0). sft_format is a short SFT (120 steps, its own schedule), which in one trial run
@@ -32,7 +34,7 @@
 # 4. The levers the paper names, each changed alone on grpo at the plateau, seed 0 only
 #    (a diagnosis of why GRPO wins or loses there, not a tuning of it; the report marks
 #    them one seed): group size 16, no KL penalty, the position term alone, sampling
-#    temperature 1.0, and the plateau's own lr 2e-4. ~40 min more of trial time.
+#    temperature 1.0, and the plateau's own lr 2e-4.
 name: rl_vs_sft
 recipe: local
 overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=true]
