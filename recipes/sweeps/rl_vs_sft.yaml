@@ -4,7 +4,7 @@
 #    where doubling the steps moves held-out stp3 L2 avg by less than 0.01 m, read off
 #    the report as each rung's paired Δ against sft_4000 (the baseline). A first pass
 #    of this file stopped at 2,000 steps: 1,000 -> 2,000 still moved L2 by ~0.13 m at
-#    seed 0, so the ladder goes on to 4,000 at every seed (the arms start there) and to
+#    every seed, so the ladder goes on to 4,000 at every seed (the arms start there) and to
 #    8,000 at seed 0, the doubling check of sft_4000 (one seed: 8,000 steps cost as much
 #    as the 4,000-step rung at two seeds). If sft_8000 still moves L2 by more than
 #    0.01 m, sft_4000 is not yet the plateau and the report says so.
