@@ -93,6 +93,8 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
          "variants.c: seeds must be a non-empty list of the sweep's seeds [0, 1]; got [2]"),
         ("name: a\nrecipe: local\nseeds: [0, 1]\nbaseline: b\nshared: {s: {seeds: [0]}}\n"
          "variants: {b: {}, c: {from: s, seeds: [0, 1]}}", "variants.c: seeds [1] are not among the seeds of from 's'"),
+        ("name: a\nrecipe: local\nseeds: [0, 1]\nbaseline: b\ncontrasts: {v: [c, d]}\n"
+         "variants: {b: {}, c: {seeds: [0]}, d: {seeds: [1]}}", "contrasts.v: c and d share no seed"),
     ],
 )
 def test_a_bad_sweep_file_names_the_entry(tmp_path, text, message):
