@@ -155,7 +155,12 @@ def train_compute(metrics_path: Path) -> dict[str, float]:
     A sweep run trains one stage, so its step numbers are unique; a step logged
     twice (re-run after an interruption) counts once, as its last record.
     """
-    steps = [r for r in step_records(metrics_path).values() if STEP_TIME in r]
+    return steps_compute(step_records(metrics_path))
+
+
+def steps_compute(records: Mapping[int, dict]) -> dict[str, float]:
+    """``train_compute`` of a run's step records (``step_records``), already read."""
+    steps = [r for r in records.values() if STEP_TIME in r]
     seconds = sum(r[STEP_TIME] for r in steps)
     tokens = sum(r[STEP_TIME] * r.get(PERF_TOKENS_PER_S, 0.0) for r in steps)
     return {"train_steps": len(steps), "train_s": seconds, "train_tokens": tokens}
@@ -194,10 +199,10 @@ def end_point(run_dir: Path) -> dict[str, Any]:
     """Where a run ended: its training seconds and its last evaluation's stp3 L2 avg (the
     point a variant started from it begins at), with its held-out curve up to there."""
     l2 = _summary(run_dir)[last_stage(run_dir)][PROTOCOL].get("l2_avg")
-    metrics = run_dir / "metrics.jsonl"
+    steps = step_records(run_dir / "metrics.jsonl")
     return {
-        "run_dir": str(run_dir), "train_s": train_compute(metrics)["train_s"], "l2_avg": l2,
-        "evals": held_out_curve(step_records(metrics)),
+        "run_dir": str(run_dir), "train_s": steps_compute(steps)["train_s"], "l2_avg": l2,
+        "evals": held_out_curve(steps),
     }  # fmt: skip
 
 
@@ -282,7 +287,8 @@ def _contrast(sweep: Sweep, a: str, b: str) -> dict[str, Any]:
     """Variant ``a``'s per-scene stp3 L2 avg minus ``b``'s, paired within each seed, then
     over the seeds both ran at as a variant's difference to the baseline is."""
     by_seed = []
-    for seed in (s for s in sweep.seeds_of(a) if s in sweep.seeds_of(b)):
+    b_seeds = set(sweep.seeds_of(b))
+    for seed in (s for s in sweep.seeds_of(a) if s in b_seeds):
         ours, theirs = (Path(sweep.run_of(n, seed).output_dir) for n in (a, b))
         diffs = paired(run_figures(ours)[1], run_figures(theirs)[1], f"{ours} against {theirs}")
         by_seed.append({"seed": seed, **stats.within_seed(diffs["l2_avg"])})
@@ -356,10 +362,10 @@ def header(report: dict[str, Any]) -> str:
             f"{len(seeds) - 1} degrees of freedom; robust: every seed beyond two of its own "
             "per-scene standard errors, all of one sign."
         )
-        fewer = sorted(n for n, v in report["variants"].items() if len(_seeds(report, v)) < len(seeds))
+        fewer = sum(len(_seeds(report, v)) < len(seeds) for v in report["variants"].values())
         if fewer:
             noise += (
-                f" {len(fewer)} variants ran at fewer seeds (the seeds column): each is paired at "
+                f" {fewer} variants ran at fewer seeds (the seeds column): each is paired at "
                 "its own seeds, and one at a single seed has ± and p over scenes, the "
                 "evaluation's noise only, so its call can be overconfident."
             )
@@ -431,7 +437,8 @@ def _cells(report: dict[str, Any], name: str, v: dict, several: bool) -> list[st
     ours = "" if baseline or l2["mean"] is None else arrow(l2["mean"]) if v["significant"] else "≈"
     robust = "" if baseline or l2.get("robust") is None else "yes" if l2["robust"] else "no"
     return [
-        name, v["group"], *([str(len(_seeds(report, v)))] if several else []), *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
+        name, v["group"], *([str(len(_seeds(report, v)))] if several else []),
+        *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
         *([num_cell(f.get("l2_avg_seed_std"))] if several else []),
         num_cell(f["collision_avg"], ".2f"), num_cell(f["reward"]),
         pm_cell(d["reward"]), pm_cell(l2), _ci(l2), "" if baseline else num_cell(l2.get("p_holm"), ".3g"), ours,
