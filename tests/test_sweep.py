@@ -39,16 +39,15 @@ def test_the_paper_sweeps_resolve_every_run(name, capsys):
 
 def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     """Each arm starts from the same seed's sft_4000: GRPO from its export, sft_more from
-    its last checkpoint with the schedule kept (4000 steps, lr at its floor after); the
-    ladder's doubling check of it, sft_8000, runs at seed 0 only."""
+    its last checkpoint with the schedule kept (4000 steps, lr at its floor after)."""
     path = REPO / "recipes" / "sweeps" / "rl_vs_sft.yaml"
     assert main([str(path), "--dry-run", "--out", "/tmp/x"]) == 0
-    assert "39 runs; baseline sft_4000" in capsys.readouterr().out
+    assert "15 runs; baseline sft_4000" in capsys.readouterr().out
     sweep = load_sweep(path, "/tmp/x")
     configs = sweep.configs()
     assert sweep.seeds == [0, 1, 2] and all(c.learner.prefix_sharing for c in configs.values())
-    assert sweep.seeds_of("sft_8000") == [0] and configs["shared/sft_8000/seed0"].sft.steps == 8000
     plateau = "/tmp/x/shared/sft_4000/seed2"
+    assert configs["shared/sft_4000/seed1"].eval.every_n_steps == 1000  # the plateau's curve
     more, restart = configs["variant/sft_more/seed2"], configs["variant/sft_restart/seed2"]
     assert more.resume == f"{plateau}/checkpoints/step_4000" and more.stages == ["sft"]
     assert (more.sft.steps, more.sft.schedule_steps, more.sft.lr) == (4600, 4000, restart.sft.lr)
@@ -56,21 +55,34 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     assert (restart.resume, restart.sft.steps, restart.sft.schedule_steps) == ("auto", 600, 0)
     assert configs["variant/grpo_lr6e-5/seed2"].grpo.lr == 6e-5
     assert configs["variant/grpo/seed2"].model.name_or_path == f"{plateau}/models/sft"
-    assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5", "format_grpo"}
-    assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart", "format_sft"}
-    # The format base: GRPO and more SFT from one short SFT stage's model, per seed.
+    assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5"}
+    assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart"}
+
+
+def test_the_follow_up_sweeps_train_their_start_models_as_rl_vs_sft_does():
+    """The levers sweep retrains rl_vs_sft's plateau model at seed 0 with the same
+    config (so its levers start where rl_vs_sft's arms did) and doubles it; the format
+    base starts GRPO and more SFT from one short SFT stage's model, per seed."""
+    sweeps = REPO / "recipes" / "sweeps"
+    main_configs = load_sweep(sweeps / "rl_vs_sft.yaml", "/tmp/x").configs()
+    levers = load_sweep(sweeps / "rl_vs_sft_levers.yaml", "/tmp/x")
+    configs = levers.configs()
+    assert levers.seeds == [0] and configs["shared/sft_8000/seed0"].sft.steps == 8000
+    assert configs["shared/sft_4000/seed0"] == main_configs["shared/sft_4000/seed0"]
+    assert configs["variant/grpo/seed0"] == main_configs["variant/grpo/seed0"]
+    assert {n for n, v in levers.variants.items() if v.group == "levers"} == {
+        "grpo", "lever_G16", "lever_kl0", "lever_pos_only", "lever_temp1.0", "lever_lr2e-4"}
+    assert configs["variant/lever_G16/seed0"].rollout.group_size == 16
+    assert configs["variant/lever_pos_only/seed0"].reward.weights == {"pos": 1.0, "ste": 0, "vel": 0, "tem": 0}
+    fmt = load_sweep(sweeps / "rl_without_sft.yaml", "/tmp/x")
+    configs = fmt.configs()
     short = "/tmp/x/shared/sft_format/seed1"
-    assert configs["shared/sft_format/seed1"].sft.steps == 120
-    assert configs["shared/sft_4000/seed1"].eval.every_n_steps == 1000  # the plateau's curve
+    assert fmt.seeds == [0, 1, 2] and configs["shared/sft_format/seed1"].sft.steps == 120
     assert configs["variant/format_grpo/seed1"].model.name_or_path == f"{short}/models/sft"
     assert configs["variant/format_grpo/seed1"].stages == ["grpo"]
     fmt_sft = configs["variant/format_sft/seed1"]
     assert fmt_sft.model.name_or_path == f"{short}/models/sft" and (fmt_sft.stages, fmt_sft.sft.steps) == (["sft"], 600)
-    # The levers: one setting each changed from grpo's, at seed 0 only.
-    levers = {n for n, v in sweep.variants.items() if v.group == "levers"}
-    assert len(levers) == 5 and all(sweep.seeds_of(n) == [0] for n in levers)
-    assert configs["variant/lever_G16/seed0"].rollout.group_size == 16
-    assert configs["variant/lever_pos_only/seed0"].reward.weights == {"pos": 1.0, "ste": 0, "vel": 0, "tem": 0}
+    assert fmt.contrasts == {"format_grpo_vs_format_sft": ("format_grpo", "format_sft")}
 
 
 @pytest.mark.parametrize(
