@@ -15,8 +15,10 @@ from pathlib import Path
 
 import pytest
 
+from r2dist.recipes import load_config
 from r2dist.sweep.__main__ import main
 from r2dist.sweep.report import train_compute
+from r2dist.sweep.runner import trial_resources
 from r2dist.sweep.spec import SweepError, load_sweep
 
 REPO = Path(__file__).resolve().parent.parent
@@ -57,6 +59,13 @@ def test_the_rl_vs_sft_sweep_starts_every_arm_from_the_plateau_model(capsys):
     assert configs["variant/grpo/seed2"].model.name_or_path == f"{plateau}/models/sft"
     assert {a for a, _ in sweep.contrasts.values()} == {"grpo", "grpo_lr6e-5"}
     assert {b for _, b in sweep.contrasts.values()} == {"sft_more", "sft_restart"}
+
+
+def test_a_trial_reserves_the_sweeps_cpus_per_trial_even_below_one():
+    """Three trials on two cores need 0.66 CPU each: a floor of one CPU would queue the
+    third and leave a core idle while the first two run."""
+    assert trial_resources(load_config("local", []), 0.66) == {"cpu": 0.66}
+    assert trial_resources(load_config("local", ["runtime=ray"]), 2.0) == {"cpu": 2.0}
 
 
 def test_the_follow_up_sweeps_train_their_start_models_as_rl_vs_sft_does():

@@ -28,13 +28,14 @@ class SweepRunError(RuntimeError):
     """Some trials failed; the message names them and where their errors are."""
 
 
-def trial_resources(cfg: Config) -> dict[str, float]:
-    """What one trial reserves: a local run takes the CPUs its threads use; a Ray run
-    places its own actors, so its trial holds one CPU for the driver."""
+def trial_resources(cfg: Config, cpus_per_trial: float) -> dict[str, float]:
+    """What one trial reserves: the sweep's CPUs per trial (a fraction lets more trials
+    than cores share the machine, one torch thread each); a Ray run places its own
+    actors, so its trial holds the CPUs for the driver only."""
     if cfg.runtime == "ray":
-        return {"cpu": 1}
+        return {"cpu": cpus_per_trial}
     gpus = cfg.ray.num_gpus_per_learner if cfg.rollout.engine == "vllm" else 0
-    return {"cpu": 1, **({"gpu": gpus} if gpus else {})}
+    return {"cpu": cpus_per_trial, **({"gpu": gpus} if gpus else {})}
 
 
 def run_trial(config: dict) -> None:
@@ -99,8 +100,7 @@ def _run_phase(
     max_concurrent: int,
     cpus_per_trial: float,
 ) -> None:
-    resources = trial_resources(configs[runs[0].key])
-    resources["cpu"] = max(resources["cpu"], cpus_per_trial)
+    resources = trial_resources(configs[runs[0].key], cpus_per_trial)
     trainable = tune.with_resources(run_trial, resources)
     path = storage / phase
     params = [{"key": r.key, "recipe": r.recipe, "overrides": list(r.overrides)} for r in runs]
