@@ -184,3 +184,34 @@ def test_a_three_decimal_figure_in_prose_is_one_of_the_files_blocks(path):
     for _, line in _prose(text):
         for figure in re.findall(r"(?<![\d.])\d+\.\d{3}(?![\d])", line):
             assert figure in rendered | ALLOWED_DECIMALS, f"{figure} in {line.strip()!r}"
+
+
+def _arm(l2_avg: float) -> dict:
+    return {"figures": {"l2_avg": l2_avg}}
+
+
+def _contrast(a: str, b: str, seed_means: list[float], robust: bool) -> dict:
+    per_seed = [{"mean": m, "se": 0.01} for m in seed_means]
+    mean = sum(seed_means) / len(seed_means)
+    return {"a": a, "b": b, "l2_m": {"mean": mean, "se": 0.02, "robust": robust, "per_seed": per_seed}}
+
+
+@pytest.mark.parametrize(
+    ("seed_means", "robust", "answer"),
+    [([-0.05, -0.04, -0.06], True, "yes: `grpo_b` beats `sft_b`"),
+     ([0.05, 0.04, 0.06], True, "no: `sft_b` beats `grpo_b`"),
+     ([-0.05, 0.04, -0.06], False, "not shown: the 3 seeds do not all agree")],
+)  # fmt: skip
+def test_the_rl_vs_sft_verdict_pairs_the_better_arm_of_each_side(seed_means, robust, answer):
+    """The better arm of each side has the lower mean L2 (grpo_b 0.20 < grpo_a 0.22; sft_b
+    0.19 < sft_a 0.25); only their contrast decides, and only when every seed agrees."""
+    report = {
+        "variants": {"grpo_a": _arm(0.22), "grpo_b": _arm(0.20), "sft_a": _arm(0.25), "sft_b": _arm(0.19)},
+        "contrasts": {f"{a}_vs_{b}": _contrast(a, b, [9.0, 9.0, 9.0], True)
+                      for a in ("grpo_a", "grpo_b") for b in ("sft_a", "sft_b")},
+    }  # fmt: skip
+    report["contrasts"]["grpo_b_vs_sft_b"] = _contrast("grpo_b", "sft_b", seed_means, robust)
+    assert rf.better_arms(report) == ("grpo_b", "sft_b")
+    text = rf.verdict(report)
+    assert answer in text and "+9.000" not in text
+    assert " / ".join(f"{m:+.3f} ± 0.010" for m in seed_means) in text

@@ -69,20 +69,24 @@ def test_a_trial_reserves_the_sweeps_cpus_per_trial_even_below_one():
 
 
 def test_the_follow_up_sweeps_train_their_start_models_as_rl_vs_sft_does():
-    """The levers sweep retrains rl_vs_sft's plateau model at seed 0 with the same
-    config (so its levers start where rl_vs_sft's arms did) and doubles it; the format
+    """The levers and plateau sweeps train rl_vs_sft's plateau model at seed 0 with the
+    same config (so the levers start where rl_vs_sft's arms did, and a copy of its run is
+    found finished); the plateau sweep doubles it; the format
     base starts GRPO and more SFT from one short SFT stage's model, per seed."""
     sweeps = REPO / "recipes" / "sweeps"
     main_configs = load_sweep(sweeps / "rl_vs_sft.yaml", "/tmp/x").configs()
     levers = load_sweep(sweeps / "rl_vs_sft_levers.yaml", "/tmp/x")
     configs = levers.configs()
-    assert levers.seeds == [0] and configs["shared/sft_8000/seed0"].sft.steps == 8000
-    assert configs["shared/sft_4000/seed0"] == main_configs["shared/sft_4000/seed0"]
+    assert levers.seeds == [0] and configs["shared/sft_4000/seed0"] == main_configs["shared/sft_4000/seed0"]
     assert configs["variant/grpo/seed0"] == main_configs["variant/grpo/seed0"]
     assert {n for n, v in levers.variants.items() if v.group == "levers"} == {
         "grpo", "lever_G16", "lever_kl0", "lever_pos_only", "lever_temp1.0", "lever_lr2e-4"}
     assert configs["variant/lever_G16/seed0"].rollout.group_size == 16
     assert configs["variant/lever_pos_only/seed0"].reward.weights == {"pos": 1.0, "ste": 0, "vel": 0, "tem": 0}
+    plateau = load_sweep(sweeps / "rl_vs_sft_plateau.yaml", "/tmp/x").configs()
+    assert plateau["shared/sft_4000/seed0"] == main_configs["shared/sft_4000/seed0"]
+    assert plateau["shared/sft_8000/seed0"].sft.steps == 8000 and list(plateau) == [
+        "shared/sft_8000/seed0", "shared/sft_4000/seed0"]  # the variants are their rows, no runs
     fmt = load_sweep(sweeps / "rl_without_sft.yaml", "/tmp/x")
     configs = fmt.configs()
     short = "/tmp/x/shared/sft_format/seed1"

@@ -315,6 +315,56 @@ def sft_precision(doc: dict[str, Any]) -> str:
     return "\n".join(rows) + "\n"
 
 
+def better_arms(report: dict[str, Any]) -> tuple[str, str]:
+    """The GRPO arm (a contrast's a side) and the continued-SFT arm (its b side) with the
+    lower mean stp3 L2 avg over seeds: the verdict pairs the better of each side."""
+    sides = [{c[side] for c in report["contrasts"].values()} for side in ("a", "b")]
+    return tuple(min(names, key=lambda n: report["variants"][n]["figures"]["l2_avg"]) for names in sides)
+
+
+def verdict(report: dict[str, Any]) -> str:
+    """The answer the sweep was built for, from the contrast of the better arms: a side
+    wins only when every seed agrees beyond its own two s.e. (the report's "robust")."""
+    rl, sft = better_arms(report)
+    l2 = next(c for c in report["contrasts"].values() if (c["a"], c["b"]) == (rl, sft))["l2_m"]
+    seeds = len(l2["per_seed"])
+    if l2["robust"] and l2["mean"] < 0:
+        answer = f"yes: `{rl}` beats `{sft}` at each of the {seeds} seeds"
+    elif l2["robust"]:
+        answer = f"no: `{sft}` beats `{rl}` at each of the {seeds} seeds"
+    else:
+        answer = f"not shown: the {seeds} seeds do not all agree beyond their own two s.e."
+    return (
+        f"Does GRPO beat continued SFT from the plateau model at matched step seconds? "
+        f"**{answer}** (`{rl}` − `{sft}`: {pm_cell(l2)} m stp3 L2 avg over seeds, per seed "
+        f"{' / '.join(pm_cell(s) for s in l2['per_seed'])}; the better arm of each side is "
+        f"the one with the lower mean L2 in this same report)."
+    )
+
+
+def rl_vs_sft(doc: dict[str, Any]) -> str:
+    """The README's RL-versus-SFT table: each arm against the plateau model, per seed and
+    over seeds, its training seconds, and the verdict."""
+    report = doc["figures"]
+    source = "[docs/results/rl_vs_sft.json](docs/results/rl_vs_sft.json)"
+    rows = [
+        f"{provenance(doc)}; {len(report['seeds'])} seeds, the result file is {source}.",
+        "",
+        f"| arm | stp3 L2 avg (m) | Δ vs `{report['baseline']}` (± s.e. over seeds) | per seed (± s.e. over scenes) | robust | steps | train s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, v in report["variants"].items():
+        f, l2 = v["figures"], v["vs_baseline"]["l2_m"]
+        baseline = name == report["baseline"]
+        per_seed = "—" if baseline else " / ".join(pm_cell(s) for s in l2["per_seed"])
+        robust = "" if baseline or l2["robust"] is None else "yes" if l2["robust"] else "no"
+        rows.append(
+            f"| `{name}` | {num_cell(f['l2_avg'])} | {'plateau model' if baseline else pm_cell(l2)} | "
+            f"{per_seed} | {robust} | {num_cell(f['train_steps'], '.0f')} | {num_cell(f['train_s'], '.0f')} |"
+        )
+    return "\n".join([*rows, "", verdict(report)]) + "\n"
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
@@ -322,6 +372,8 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "sweep": ("docs/results/paper_small.json", sweep),
     "sweep_summary": ("docs/results/paper_small.json", sweep_summary),
     "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
+    "rl_vs_sft": ("docs/results/rl_vs_sft.json", rl_vs_sft),
+    "rl_vs_sft_report": ("docs/results/rl_vs_sft.json", sweep),
     "bench_sft": ("docs/results/bench_sft.json", bench_sft),
     "bench_grpo": ("docs/results/bench_grpo.json", bench_grpo),
     "sft_precision": ("docs/results/sft_precision.json", sft_precision),
