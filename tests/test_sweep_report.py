@@ -137,6 +137,9 @@ def write_run(run_dir: Path, stage: str, l2: dict[str, float], collide: tuple[bo
     (run_dir / "summary.json").write_text(json.dumps({"stages": summary}))
     loss = "sft/loss" if stage == "sft" else "actor/pg_loss"
     lines = [{"step": s, loss: 2 - 0.01 * s, "timing_s/step": step_s} for s in range(1, steps + 1)]
+    if stage == "grpo":  # half its groups without reward spread after step 50, a quarter before
+        for line in lines:
+            line.update({"reward/frac_zero_std": 0.5 if line["step"] > 50 else 0.25, "actor/entropy": 0.004})
     lines.insert(9, {"step": 10, loss: 99.0, "timing_s/step": 50.0})  # lost to a kill, re-run
     for step, value in (evals or {steps: mean}).items():
         lines.append({"step": step, "eval/valid_rate": 1.0, "eval/stp3/l2_avg": value})
@@ -254,12 +257,14 @@ def test_a_variant_at_one_seed_of_three_is_paired_over_its_scenes(fabricated, tm
 
 def test_every_run_carries_its_convergence(fabricated):
     """Loss 2 - 0.01 s logged at steps 1..150 (step 10 twice, the later record kept): the
-    last 100 steps are 51..150, mean 2 - 0.01 x 100.5 = 0.995, slope -0.01. Held-out L2 at
+    last 100 steps are 51..150, mean 2 - 0.01 x 100.5 = 0.995, slope -0.01; over them half
+    of GRPO's groups had no reward spread (a quarter before: not counted). Held-out L2 at
     steps 50 and 150 after 50 x 0.5 = 25 s and 75 s of steps."""
     sweep, out = fabricated
     run = convergence(Path(sweep.run_of("grpo", 0).output_dir), "grpo")
     assert run["train_loss"] == {"key": "actor/pg_loss", "mean": pytest.approx(0.995),
                                  "slope_per_step": pytest.approx(-0.01), "n": 100}  # fmt: skip
+    assert run["zero_spread_groups"]["mean"] == pytest.approx(0.5) and run["entropy"]["mean"] == pytest.approx(0.004)
     assert run["evals"] == [{"step": 50, "train_s": 25.0, "l2_avg": 0.3, "valid_rate": 1.0},
                             {"step": 150, "train_s": 75.0, "l2_avg": 0.0, "valid_rate": 1.0}]  # fmt: skip
     report = write_report(sweep, out)
@@ -268,7 +273,9 @@ def test_every_run_carries_its_convergence(fabricated):
     # its lineage: the shared SFT run's curve (one evaluation, at its end), then its own
     # evaluation after its 75 s, on the clock that began with the SFT run
     assert arm_curve(more) == [(75.0, 0.5), (150.0, pytest.approx(0.2))]
-    assert "| more | 0 | sft | 0.995 | -1.00e-02 |" in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "| more | 0 | sft | 0.995 | -1.00e-02 | – | – | – | – |" in text
+    assert "| grpo | 0 | grpo | 0.995 | -1.00e-02 | – | – | 50 % | 0.0040 |" in text
     assert (out / "convergence_stages.png").stat().st_size > 0
 
 
@@ -305,3 +312,27 @@ def test_a_bad_row_is_named_with_its_file_and_row(tmp_path, line, message):
     with pytest.raises(ReportError, match=message) as err:
         load_rows(path)
     assert str(path) in str(err.value)
+
+
+def test_report_only_reports_finished_runs_and_keeps_what_trained_them(fabricated, tmp_path, capsys):
+    """--report-only rewrites the report from the runs in OUT (no Ray, no training); over
+    the result file the training invocation wrote, it keeps that run's wall time and
+    commit. A run without its summary is named, and nothing is reported."""
+    from r2dist import results
+    from r2dist.sweep.__main__ import main
+
+    sweep, out = fabricated
+    args = [str(tmp_path / "fab.yaml"), "--out", str(out), "--report-only"]
+    result = tmp_path / "result.json"
+    results.write(result, {"wall_s": 5888.2, "variants": {}})
+    trained = results.load(result)["commit"]
+    assert main([*args, "--result", str(result)]) == 0
+    doc = results.load(result)
+    assert doc["figures"]["wall_s"] == 5888.2 and doc["figures"]["trained_at"] == trained
+    assert set(doc["figures"]["variants"]) == {"sft_only", "grpo", "more"}
+    assert "| more | stages | 3 |" in (out / "report.md").read_text()
+    (Path(sweep.run_of("more", 2).output_dir) / "summary.json").unlink()
+    (out / "report.md").unlink()
+    assert main(args) == 1
+    assert "1 of 9 run(s) have not finished (variant/more/seed2)" in capsys.readouterr().err
+    assert not (out / "report.md").exists()

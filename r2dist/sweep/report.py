@@ -169,12 +169,16 @@ def steps_compute(records: Mapping[int, dict]) -> dict[str, float]:
 def convergence(run_dir: Path, stage: str) -> dict[str, Any]:
     """Whether a run's stage had converged: the trend of its training loss (and, for GRPO,
     of its sampled reward) over its last ``TAIL_STEPS`` steps, and its held-out stp3 L2
-    avg at each evaluation it logged, with the training seconds spent by then."""
+    avg at each evaluation it logged, with the training seconds spent by then. For GRPO
+    also how much signal its groups carried: the fraction of groups whose G rewards were
+    all equal (advantage 0) and the policy's per-token entropy, likewise."""
     steps = step_records(run_dir / "metrics.jsonl")
     out: dict[str, Any] = {"stage": stage, "tail_steps": TAIL_STEPS}
     tracked = {"train_loss": STAGE_LOSS.get(stage)}
     if stage == "grpo":
         tracked["train_reward"] = keys.reward_mean("total")
+        tracked["zero_spread_groups"] = keys.REWARD_FRAC_ZERO_STD
+        tracked["entropy"] = keys.ACTOR_ENTROPY
     for name, key in tracked.items():
         logged = [(s, r[key]) for s, r in steps.items() if key and key in r]
         last = logged[-1][0] if logged else 0
@@ -459,20 +463,25 @@ def convergence_table(report: dict[str, Any]) -> str:
     at each evaluation (step: metres), so a reader sees whether the stage had converged."""
     lines = [
         f"Convergence of each run: training loss over its last {TAIL_STEPS} steps (mean, "
-        "slope per step), GRPO's sampled reward likewise, and the held-out stp3 L2 avg at "
-        "each evaluation it logged (step: m; – where no answer was valid).\n",
-        "| variant | seed | stage | loss mean | loss slope / step | reward mean | reward slope / step | held-out L2 avg |",
-        "|---|---|---|---|---|---|---|---|",
+        "slope per step), GRPO's sampled reward likewise, the mean share of GRPO's groups "
+        "whose G rewards were all equal (no signal) and its per-token entropy over the same "
+        "steps, and the held-out stp3 L2 avg at each evaluation it logged (step: m; – where "
+        "no answer was valid).\n",
+        "| variant | seed | stage | loss mean | loss slope / step | reward mean | reward slope / step "
+        "| groups without spread | entropy | held-out L2 avg |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, v in report["variants"].items():
         for run in v["per_seed"]:
             c = run["convergence"]
             loss, reward = c["train_loss"], c.get("train_reward", {})
             evals = "; ".join(f"{e['step']}: {num_cell(e['l2_avg'])}" for e in c["evals"]) or "–"
+            flat, entropy = c.get("zero_spread_groups", {}).get("mean"), c.get("entropy", {}).get("mean")
             lines.append(
                 f"| {name} | {run['seed']} | {c['stage']} | {num_cell(loss['mean'])} | "
                 f"{num_cell(loss['slope_per_step'], '.2e')} | {num_cell(reward.get('mean'))} | "
-                f"{num_cell(reward.get('slope_per_step'), '.2e')} | {evals} |"
+                f"{num_cell(reward.get('slope_per_step'), '.2e')} | "
+                f"{'–' if flat is None else format(flat * 100, '.0f') + ' %'} | {num_cell(entropy, '.4f')} | {evals} |"
             )
     return "\n".join(lines) + "\n"
 
