@@ -88,7 +88,7 @@ def sweep(doc: dict[str, Any]) -> str:
     or, for a report written before issue 21's statistics, the table of its time."""
     report = doc["figures"]
     table = sweep_table(report) if "paired_on" in report else previous_sweep_table(report)
-    return f"{provenance(doc)}.\n\n{table}"
+    return f"{provenance(doc)}{trained(report)}.\n\n{table}"
 
 
 def previous_sweep_table(report: dict[str, Any]) -> str:
@@ -348,7 +348,7 @@ def rl_vs_sft(doc: dict[str, Any]) -> str:
     report = doc["figures"]
     source = "[docs/results/rl_vs_sft.json](docs/results/rl_vs_sft.json)"
     rows = [
-        f"{provenance(doc)}; {len(report['seeds'])} seeds, the result file is {source}.",
+        f"{provenance(doc)}{trained(report)}; {len(report['seeds'])} seeds, the result file is {source}.",
         "",
         f"| arm | stp3 L2 avg (m) | Δ vs `{report['baseline']}` (± s.e. over seeds) | per seed (± s.e. over scenes) | robust | steps | train s |",
         "|---|---|---|---|---|---|---|",
@@ -362,7 +362,32 @@ def rl_vs_sft(doc: dict[str, Any]) -> str:
             f"| `{name}` | {num_cell(f['l2_avg'])} | {'plateau model' if baseline else pm_cell(l2)} | "
             f"{per_seed} | {robust} | {num_cell(f['train_steps'], '.0f')} | {num_cell(f['train_s'], '.0f')} |"
         )
-    return "\n".join([*rows, "", verdict(report)]) + "\n"
+    return "\n".join([*rows, "", verdict(report), "", grpo_signal(report)]) + "\n"
+
+
+def trained(report: dict[str, Any]) -> str:
+    """Which commit trained a report's runs and the sweep's wall time, when the report
+    was written again later (``--report-only``)."""
+    if "trained_at" not in report:
+        return ""
+    wall = report.get("wall_s")
+    clock = f", in {wall / 60:.0f} min of wall time" if wall else ""
+    return f"; every run trained at {report['trained_at']}{clock}"
+
+
+def grpo_signal(report: dict[str, Any]) -> str:
+    """How much GRPO's groups could teach over each GRPO run's last steps: the range of
+    the share of groups whose G rewards were all equal, and of the per-token entropy."""
+    runs = [r["convergence"] for v in report["variants"].values() for r in v["per_seed"]]
+    runs = [c for c in runs if c["stage"] == "grpo"]
+    flat = [c["zero_spread_groups"]["mean"] for c in runs]
+    entropy = [c["entropy"]["mean"] for c in runs]
+    return (
+        f"Over the last {runs[0]['tail_steps']} steps of its {len(runs)} GRPO runs, "
+        f"{min(flat) * 100:.0f}–{max(flat) * 100:.0f} % of the groups had G rewards all equal "
+        f"(advantage 0: nothing to learn), at a per-token entropy of "
+        f"{min(entropy):.4f}–{max(entropy):.4f} nats."
+    )
 
 
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {

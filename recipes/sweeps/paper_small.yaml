@@ -6,7 +6,7 @@
 # looked beyond the evaluation's noise in the earlier one-seed run (docs/ablations.md);
 # seed 0 only for the rest, whose rows the report marks as one seed. RL from the base
 # model is not here: the tiny random model never answers in format, so its GRPO has no
-# signal; rl_vs_sft.yaml's format group is the analogue (GRPO from a short SFT stage).
+# signal; rl_without_sft.yaml is the analogue (GRPO from a short SFT stage).
 # Time, an estimate (two one-CPU trials at once): 9 SFT stages of 600 steps at ~0.36 s a
 # step (rl_vs_sft's first pass) and 32 trials of ~7 min each (100 GRPO steps and an
 # evaluation of 1,000 scenes; not yet timed on this code): ~2 h of wall time. The run's
