@@ -390,6 +390,32 @@ def grpo_signal(report: dict[str, Any]) -> str:
     )
 
 
+def levers(doc: dict[str, Any]) -> str:
+    """The levers sweep at one seed: each GRPO setting's held-out L2, its paired Δ to the
+    plateau model (over scenes: one seed shows the evaluation's noise only), and how much
+    signal its groups carried."""
+    report = doc["figures"]
+    rows = [
+        f"{provenance(doc)}{trained(report)}; seed {report['seeds'][0]}, the result file is "
+        "[docs/results/rl_vs_sft_levers.json](docs/results/rl_vs_sft_levers.json).",
+        "",
+        f"| run | stp3 L2 avg (m) | Δ vs `{report['baseline']}` (± s.e. over scenes) | p (Holm) "
+        "| groups without spread | entropy | train s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, v in report["variants"].items():
+        run, l2 = v["per_seed"][0]["convergence"], v["vs_baseline"]["l2_m"]
+        baseline = name == report["baseline"]
+        flat = run.get("zero_spread_groups", {}).get("mean")
+        rows.append(
+            f"| `{name}` | {num_cell(v['figures']['l2_avg'])} | {'plateau model' if baseline else pm_cell(l2)} "
+            f"| {'' if baseline else num_cell(l2.get('p_holm'), '.3g')} "
+            f"| {'–' if flat is None else format(flat * 100, '.0f') + ' %'} "
+            f"| {num_cell(run.get('entropy', {}).get('mean'), '.4f')} | {num_cell(v['figures']['train_s'], '.0f')} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "local_run": ("docs/results/local_run.json", local_run),
     "fault_matrix": ("docs/results/fault_matrix.json", fault_matrix.table),
