@@ -145,7 +145,7 @@ def test_an_entry_with_its_own_seeds_runs_at_those_only(tmp_path):
 
 def test_the_sweep_file_sizes_its_trials_and_the_command_line_wins(tmp_path, monkeypatch):
     sweep = load_sweep(REPO / "recipes" / "sweeps" / "paper_small.yaml", tmp_path)
-    assert (sweep.max_concurrent, sweep.cpus_per_trial) == (2, 1)
+    assert (sweep.max_concurrent, sweep.cpus_per_trial) == (3, 0.66)
     assert (load_sweep(SMOKE, tmp_path).max_concurrent, load_sweep(SMOKE, tmp_path).cpus_per_trial) == (1, 2.0)
     seen = {}
     monkeypatch.setattr("r2dist.sweep.runner.run_sweep", lambda s, out, n, cpus: seen.update(n=n, cpus=cpus))

@@ -7,19 +7,21 @@
 # seed 0 only for the rest, whose rows the report marks as one seed. RL from the base
 # model is not here: the tiny random model never answers in format, so its GRPO has no
 # signal; rl_without_sft.yaml is the analogue (GRPO from a short SFT stage).
-# Time, an estimate (two one-CPU trials at once): 9 SFT stages of 600 steps at ~0.36 s a
-# step (rl_vs_sft's first pass) and 32 trials of ~7 min each (100 GRPO steps and an
-# evaluation of 1,000 scenes; not yet timed on this code): ~2 h of wall time. The run's
-# own times are in its report (train s per trial).
+# Time, an estimate from rl_vs_sft's trials on this code (three trials sharing the two
+# CPUs): 600 SFT steps took ~470 s of steps and 100 GRPO steps ~400-540 s, each trial
+# also evaluating 1,000 scenes; 9 SFT stages and 32 trials are ~2.2 h of wall time. A
+# sweep's output directory lives on its machine: start it early in a working session.
+# The run's own times are in its report (train s per trial).
 name: paper_small
 recipe: local
 overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=true]
 seeds: [0, 1, 2]
 baseline: sft_grpo
-# Two one-CPU trials at once: on 2 cores at this model size that is ~1.4x the throughput
-# of one two-thread trial (the small matmuls do not keep two threads busy).
-max_concurrent: 2
-cpus_per_trial: 1
+# Three trials share the two CPUs (one torch thread each), as in rl_vs_sft.yaml: one-thread
+# trials side by side outrun one two-thread trial at this model size (the small matmuls
+# do not keep two threads busy), and three at once leave no core idle in a phase's tail.
+max_concurrent: 3
+cpus_per_trial: 0.66
 paper: {model: Qwen2.5-VL-7B, data: nuScenes val, metric: average L2 (m), protocol: autodrive_r2}
 shared:
   sft: {overrides: ["stages=[sft]"]}
