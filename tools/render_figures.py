@@ -426,6 +426,7 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "rl_vs_sft": ("docs/results/rl_vs_sft.json", rl_vs_sft),
     "rl_vs_sft_report": ("docs/results/rl_vs_sft.json", sweep),
     "levers": ("docs/results/rl_vs_sft_levers.json", levers),
+    "rl_without_sft": ("docs/results/rl_without_sft.json", sweep),
     "bench_sft": ("docs/results/bench_sft.json", bench_sft),
     "bench_grpo": ("docs/results/bench_grpo.json", bench_grpo),
     "sft_precision": ("docs/results/sft_precision.json", sft_precision),
