@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # fault_matrix, when i
 import fault_matrix  # noqa: E402
 
 from r2dist import results  # noqa: E402
-from r2dist.sweep.report import arrow, num_cell, pm_cell  # noqa: E402
+from r2dist.sweep.report import arrow, num_cell, pm_cell, share_cell  # noqa: E402
 from r2dist.sweep.report import markdown as sweep_table  # noqa: E402
 
 REPO = results.REPO
@@ -410,7 +410,7 @@ def levers(doc: dict[str, Any]) -> str:
         rows.append(
             f"| `{name}` | {num_cell(v['figures']['l2_avg'])} | {'plateau model' if baseline else pm_cell(l2)} "
             f"| {'' if baseline else num_cell(l2.get('p_holm'), '.3g')} "
-            f"| {'–' if flat is None else format(flat * 100, '.0f') + ' %'} "
+            f"| {share_cell(flat)} "
             f"| {num_cell(run.get('entropy', {}).get('mean'), '.4f')} | {num_cell(v['figures']['train_s'], '.0f')} |"
         )
     return "\n".join(rows) + "\n"

@@ -84,10 +84,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _check_finished(sweep: Sweep) -> None:
     """A report of runs that never finished would pair half-trained models: name them."""
-    from r2dist.sweep.runner import SweepRunError
+    from r2dist.sweep.runner import SweepRunError, unfinished_runs
 
     runs = (*sweep.shared_runs, *sweep.variant_runs)
-    unfinished = [r.key for r in runs if not (Path(r.output_dir) / "summary.json").exists()]
+    unfinished = unfinished_runs(runs)
     if unfinished:
         raise SweepRunError(
             f"--report-only: {len(unfinished)} of {len(runs)} run(s) have not finished "

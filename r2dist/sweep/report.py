@@ -481,7 +481,7 @@ def convergence_table(report: dict[str, Any]) -> str:
                 f"| {name} | {run['seed']} | {c['stage']} | {num_cell(loss['mean'])} | "
                 f"{num_cell(loss['slope_per_step'], '.2e')} | {num_cell(reward.get('mean'))} | "
                 f"{num_cell(reward.get('slope_per_step'), '.2e')} | "
-                f"{'–' if flat is None else format(flat * 100, '.0f') + ' %'} | {num_cell(entropy, '.4f')} | {evals} |"
+                f"{share_cell(flat)} | {num_cell(entropy, '.4f')} | {evals} |"
             )
     return "\n".join(lines) + "\n"
 
@@ -489,6 +489,11 @@ def convergence_table(report: dict[str, Any]) -> str:
 def num_cell(value: float | None, spec: str = ".3f") -> str:
     """A table cell: the value, or a dash where there is none (also tools/render_figures.py)."""
     return "–" if value is None else format(value, spec)
+
+
+def share_cell(value: float | None) -> str:
+    """A share (0..1) as a whole percentage, or a dash (also tools/render_figures.py)."""
+    return "–" if value is None else f"{value * 100:.0f} %"
 
 
 def pm_cell(stat: dict, spec: str = ".3f") -> str:

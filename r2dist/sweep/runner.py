@@ -58,6 +58,11 @@ def run_trial(config: dict) -> None:
     tune.report({"stages_evaluated": len(summary["stages"]), "torch_threads": torch.get_num_threads()})
 
 
+def unfinished_runs(runs: Sequence[Run]) -> list[str]:
+    """The keys of the runs that have not written their summary.json (a finished run has)."""
+    return [r.key for r in runs if not (Path(r.output_dir) / "summary.json").exists()]
+
+
 def _runs_file(path: Path) -> Path:
     return path.with_name(f"{path.name}_runs.json")
 
@@ -125,7 +130,7 @@ def _run_phase(
     # On Ctrl+C Tune saves its state and returns from fit() without an error (and counts
     # the stopped trials as terminated): the next phase would start from shared runs that
     # never finished. A finished run is one that wrote its summary.
-    unfinished = [r.key for r in runs if not (Path(r.output_dir) / "summary.json").exists()]
+    unfinished = unfinished_runs(runs)
     if unfinished:
         raise SweepRunError(
             f"sweep phase '{phase}' was interrupted with {len(unfinished)} of {len(runs)} run(s) "
