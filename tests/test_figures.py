@@ -215,3 +215,30 @@ def test_the_rl_vs_sft_verdict_pairs_the_better_arm_of_each_side(seed_means, rob
     text = rf.verdict(report)
     assert answer in text and "+9.000" not in text
     assert " / ".join(f"{m:+.3f} ± 0.010" for m in seed_means) in text
+
+
+def test_the_sweep_agreement_lists_each_variant_under_its_call():
+    """Each variant with a paper figure goes under the paper's direction it reproduced,
+    contradicted or left within the noise, with its seed count (and, within the noise,
+    which way every seed went when all agree); one without a paper figure is left out."""
+    def variant(agrees, seeds=(0, 1, 2), mean=0.01, robust=False, paper="↑"):
+        l2 = {"mean": mean, "robust": robust}
+        return {"agrees": agrees, "seeds": list(seeds), "paper_direction": paper, "vs_baseline": {"l2_m": l2}}
+
+    report = {
+        "baseline": "sft_grpo",
+        "variants": {
+            "sft_grpo": variant(None), "no_pos": variant("yes"), "G6": variant("no"),
+            "no_ste": variant("n.s.", seeds=[0]), "G2": variant("n.s.", robust=True),
+            "G4": variant("n.s.", mean=-0.02, robust=True), "sft_continued": variant(None),
+        },
+    }  # fmt: skip
+    lines = rf.sweep_agreement({"figures": report}).splitlines()
+    assert lines[0].startswith("Of the 5 variants with a paper figure, against `sft_grpo`")
+    assert lines[1].endswith("in the paper's direction: `no_pos` (3 seeds)")
+    assert lines[2].endswith("against the paper's direction: `G6` (3 seeds)")
+    assert lines[3].endswith(
+        "within the noise after Holm: `no_ste` (1 seed), `G2` (3 seeds, robust ↑: as the paper), "
+        "`G4` (3 seeds, robust ↓: against the paper)"
+    )
+    assert "sft_continued" not in "\n".join(lines)

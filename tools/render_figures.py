@@ -84,60 +84,82 @@ def local_run(doc: dict[str, Any]) -> str:
 
 
 def sweep(doc: dict[str, Any]) -> str:
-    """docs/ablations.md's table: the sweep report's own (``r2dist.sweep.report.markdown``),
-    or, for a report written before issue 21's statistics, the table of its time."""
+    """docs/ablations.md's table: the sweep report's own (``r2dist.sweep.report.markdown``)."""
     report = doc["figures"]
-    table = sweep_table(report) if "paired_on" in report else previous_sweep_table(report)
-    return f"{provenance(doc)}{trained(report)}.\n\n{table}"
-
-
-def previous_sweep_table(report: dict[str, Any]) -> str:
-    """The table of a report written before issue 21 (``paper_small.json``, commit 0e7da7a):
-    Δ L2 is the unweighted six-waypoint mean, "ours" the two-s.e. rule, no correction.
-    Goes when that sweep is re-run with the current report code."""
-    head = (
-        "| variant | group | L2 1 s | L2 2 s | L2 3 s | L2 avg | collision avg | reward (baseline's) |"
-        " Δ reward (± s.e.) | Δ L2 m (± s.e.) | ours | paper L2 (autodrive_r2) | paper | agrees | steps | train s |"
-    )
-    lines = [head, "|" + "---|" * head.count(" |")]
-    for name, v in report["variants"].items():
-        f, d = v["figures"], v["vs_baseline"]
-        ours = d["l2_m"]["mean"]
-        call = "" if name == report["baseline"] or ours is None else arrow(ours) if v["significant"] else "≈"
-        cells = [
-            name, v["group"], *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
-            num_cell(f["collision_avg"], ".2f"), num_cell(f["reward"]), pm_cell(d["reward"]), pm_cell(d["l2_m"]),
-            call, num_cell(v["paper_l2"], ".2f"), v["paper_direction"] or "", v["agrees"] or "",
-            num_cell(f["train_steps"], ".0f"), num_cell(f["train_s"], ".0f"),
-        ]  # fmt: skip
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return f"{provenance(doc)}{trained(report)}.\n\n{sweep_table(report)}"
 
 
 def sweep_summary(doc: dict[str, Any]) -> str:
-    """The README's short sweep table: L2 avg and the paired difference to the baseline."""
+    """The README's short sweep table: each variant's stp3 L2 avg, its paired difference to
+    the baseline over the seeds it ran at, the calls, and the paper's L2 beside it."""
     report = doc["figures"]
     source = "[docs/results/paper_small.json](docs/results/paper_small.json)"
     rows = [
-        f"{provenance(doc)}; the result file is {source}.",
+        f"{provenance(doc)}{trained(report)}; the result file is {source}.",
         "",
-        "| variant | stp3 L2 avg (m) | Δ L2 vs SFT + GRPO (± s.e.) | ours | paper L2 (its autodrive_r2 protocol) | agrees |",
-        "|---|---|---|---|---|---|",
+        f"| variant | seeds | stp3 L2 avg (m) | Δ L2 vs `{report['baseline']}` (± s.e.) | p (Holm) | ours "
+        "| robust | paper L2 (its protocol) | agrees | train s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, v in report["variants"].items():
-        d = v["vs_baseline"]["l2_m"]
-        if name == report["baseline"]:
-            delta, ours = "baseline", ""
-        elif d["mean"] is None:
-            delta, ours = "no valid answers", ""
+        l2 = v["vs_baseline"]["l2_m"]
+        baseline = name == report["baseline"]
+        if baseline:
+            delta, p, ours, robust = "baseline", "", "", ""
         else:
-            delta = f"{d['mean']:+.3f} ± {d['se']:.3f}"
-            ours = ("↑" if d["mean"] > 0 else "↓") if v["significant"] else "≈"
-        paper = "–" if v["paper_l2"] is None else f"{v['paper_l2']:.2f}"
+            delta, p = pm_cell(l2), num_cell(l2.get("p_holm"), ".3g")
+            ours = "" if l2["mean"] is None else arrow(l2["mean"]) if v["significant"] else "≈"
+            robust = "" if l2.get("robust") is None else "yes" if l2["robust"] else "no"
         rows.append(
-            f"| {name} | {num_cell(v['figures']['l2_avg'])} | {delta} | {ours} | {paper} | {v['agrees'] or ''} |"
+            f"| {name} | {len(v['seeds'])} | {num_cell(v['figures']['l2_avg'])} | {delta} | {p} | {ours} "
+            f"| {robust} | {num_cell(v['paper_l2'], '.2f')} | {v['agrees'] or ''} "
+            f"| {num_cell(v['figures']['train_s'], '.0f')} |"
         )
     return "\n".join(rows) + "\n"
+
+
+def sweep_agreement(doc: dict[str, Any]) -> str:
+    """Which of the sweep's variants reproduce the paper's direction: beyond noise (Holm)
+    and the same way, beyond noise the other way, and within noise, with each one's seeds.
+    Three seeds give a t test 2 degrees of freedom, so a consistent effect can miss Holm's
+    bar: a variant within the noise whose every seed agrees (robust) says which way."""
+    report = doc["figures"]
+    by_call: dict[str, list[str]] = {"yes": [], "no": [], "n.s.": []}
+    for name, v in report["variants"].items():
+        if v["agrees"] not in by_call:
+            continue
+        seeds, l2 = len(v["seeds"]), v["vs_baseline"]["l2_m"]
+        note = f"{seeds} seed{'s' if seeds > 1 else ''}"
+        if v["agrees"] == "n.s." and l2.get("robust"):
+            way = "as" if arrow(l2["mean"]) == v["paper_direction"] else "against"
+            note += f", robust {arrow(l2['mean'])}: {way} the paper"
+        by_call[v["agrees"]].append(f"`{name}` ({note})")
+    said = {
+        "yes": "beyond the noise (Holm) and in the paper's direction",
+        "no": "beyond the noise (Holm) against the paper's direction",
+        "n.s.": "within the noise after Holm",
+    }
+    lines = [f"- {said[k]}: {', '.join(names) if names else 'none'}" for k, names in by_call.items()]
+    total = sum(map(len, by_call.values()))
+    return f"Of the {total} variants with a paper figure, against `{report['baseline']}`:\n" + "\n".join(lines) + "\n"
+
+
+def local_seeds(doc: dict[str, Any]) -> str:
+    """The README's sentence on the local recipe's seed noise: its SFT and SFT + GRPO
+    stages at each seed of the sweep, on the sweep's held-out scenes."""
+    v = doc["figures"]["variants"]
+
+    def spread(name: str) -> str:
+        f = v[name]["figures"]
+        per_seed = ", ".join(f"{r['l2_avg']:.3f}" for r in v[name]["per_seed"])
+        return f"{f['l2_avg']:.3f} m (seed s.d. {f['l2_avg_seed_std']:.3f}; {per_seed})"
+
+    seeds = ", ".join(map(str, v["sft_grpo"]["seeds"]))
+    return (
+        f"`paper_small` (docs/results/paper_small.json) runs this recipe at seeds {seeds} on "
+        f"1,000 held-out scenes: stp3 L2 avg after SFT {spread('sft_only')}, after SFT + GRPO "
+        f"{spread('sft_grpo')}.\n"
+    )
 
 
 def fault_matrix_prose(doc: dict[str, Any]) -> str:
@@ -156,11 +178,13 @@ def fault_matrix_prose(doc: dict[str, Any]) -> str:
 
 
 def sweep_compute(doc: dict[str, Any]) -> str:
-    """docs/ablations.md's sentence on matched compute: SFT continued against SFT + GRPO."""
+    """docs/ablations.md's sentence on matched compute: SFT continued against SFT + GRPO,
+    each run's own training seconds and tokens, as means over the seeds both ran at."""
     v = doc["figures"]["variants"]
     sft, grpo = v["sft_continued"]["figures"], v["sft_grpo"]["figures"]
+    seeds = len(v["sft_grpo"]["seeds"])
     return (
-        f"Measured (`docs/results/paper_small.json`), the continuation's "
+        f"Measured (`docs/results/paper_small.json`, means over {seeds} seeds), the continuation's "
         f"{sft['train_steps']:,.0f} steps took {sft['train_s']:.0f} s against "
         f"{grpo['train_s']:.0f} s for the {grpo['train_steps']:.0f} GRPO steps "
         f"({sft['train_s'] / grpo['train_s']:.2f}x), on {sft['train_tokens'] / 1e6:.2f} M tokens "
@@ -366,13 +390,13 @@ def rl_vs_sft(doc: dict[str, Any]) -> str:
 
 
 def trained(report: dict[str, Any]) -> str:
-    """Which commit trained a report's runs and the sweep's wall time, when the report
-    was written again later (``--report-only``)."""
-    if "trained_at" not in report:
-        return ""
+    """The sweep's wall time and, when the report was written again later
+    (``--report-only``), which commit trained its runs."""
     wall = report.get("wall_s")
-    clock = f", in {wall / 60:.0f} min of wall time" if wall else ""
-    return f"; every run trained at {report['trained_at']}{clock}"
+    clock = f"in {wall / 60:.0f} min of wall time" if wall else ""
+    if "trained_at" not in report:
+        return f"; {clock}" if clock else ""
+    return f"; every run trained at {report['trained_at']}" + (f", {clock}" if clock else "")
 
 
 def grpo_signal(report: dict[str, Any]) -> str:
@@ -423,6 +447,8 @@ RENDERERS: dict[str, tuple[str, Callable[[dict[str, Any]], str]]] = {
     "sweep": ("docs/results/paper_small.json", sweep),
     "sweep_summary": ("docs/results/paper_small.json", sweep_summary),
     "sweep_compute": ("docs/results/paper_small.json", sweep_compute),
+    "sweep_agreement": ("docs/results/paper_small.json", sweep_agreement),
+    "local_seeds": ("docs/results/paper_small.json", local_seeds),
     "rl_vs_sft": ("docs/results/rl_vs_sft.json", rl_vs_sft),
     "rl_vs_sft_report": ("docs/results/rl_vs_sft.json", sweep),
     "levers": ("docs/results/rl_vs_sft_levers.json", levers),
