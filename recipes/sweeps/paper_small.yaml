@@ -3,15 +3,15 @@
 # Every variant is evaluated on the same 1,000 held-out synthetic scenes and paired with
 # sft_grpo (the local recipe: SFT 600 steps, then GRPO 100 steps with G = 8).
 # Seeds: 0, 1 and 2 for the shared SFT stages and for the variants whose seed-0 calls
-# looked beyond the evaluation's noise in the earlier one-seed run (docs/ablations.md);
+# looked beyond the evaluation's noise in an earlier one-seed run (at 0e7da7a: git show
+# 6d54d9f:docs/results/paper_small.json);
 # seed 0 only for the rest, whose rows the report marks as one seed. RL from the base
 # model is not here: the tiny random model never answers in format, so its GRPO has no
 # signal; rl_without_sft.yaml is the analogue (GRPO from a short SFT stage).
-# Time, an estimate from rl_vs_sft's trials on this code (three trials sharing the two
-# CPUs): 600 SFT steps took ~470 s of steps and 100 GRPO steps ~400-540 s, each trial
-# also evaluating 1,000 scenes; 9 SFT stages and 32 trials are ~2.2 h of wall time. A
-# sweep's output directory lives on its machine: start it early in a working session.
-# The run's own times are in its report (train s per trial).
+# Time: the sweep's wall time and each trial's training seconds are in its report
+# (docs/results/paper_small.json: wall_s, and train s per variant), run at 6d54d9f on the
+# 2-core machine with three trials sharing the two CPUs. A sweep's output directory lives
+# on its machine: start it early in a working session.
 name: paper_small
 recipe: local
 overrides: [data.synthetic_eval=1000, eval.num_samples=0, eval.base=false, logging.wandb=false, learner.prefix_sharing=true]
