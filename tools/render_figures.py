@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # fault_matrix, when i
 import fault_matrix  # noqa: E402
 
 from r2dist import results  # noqa: E402
-from r2dist.sweep.report import arrow, num_cell, pm_cell, share_cell  # noqa: E402
+from r2dist.sweep.report import arrow, call_cell, num_cell, pm_cell, robust_cell, share_cell  # noqa: E402
 from r2dist.sweep.report import markdown as sweep_table  # noqa: E402
 
 REPO = results.REPO
@@ -108,8 +108,7 @@ def sweep_summary(doc: dict[str, Any]) -> str:
             delta, p, ours, robust = "baseline", "", "", ""
         else:
             delta, p = pm_cell(l2), num_cell(l2.get("p_holm"), ".3g")
-            ours = "" if l2["mean"] is None else arrow(l2["mean"]) if v["significant"] else "≈"
-            robust = "" if l2.get("robust") is None else "yes" if l2["robust"] else "no"
+            ours, robust = call_cell(l2, v["significant"]), robust_cell(l2)
         rows.append(
             f"| {name} | {len(v['seeds'])} | {num_cell(v['figures']['l2_avg'])} | {delta} | {p} | {ours} "
             f"| {robust} | {num_cell(v['paper_l2'], '.2f')} | {v['agrees'] or ''} "
@@ -157,7 +156,7 @@ def local_seeds(doc: dict[str, Any]) -> str:
     seeds = ", ".join(map(str, v["sft_grpo"]["seeds"]))
     return (
         f"`paper_small` (docs/results/paper_small.json) runs this recipe at seeds {seeds} on "
-        f"1,000 held-out scenes: stp3 L2 avg after SFT {spread('sft_only')}, after SFT + GRPO "
+        f"its held-out scenes: stp3 L2 avg after SFT {spread('sft_only')}, after SFT + GRPO "
         f"{spread('sft_grpo')}.\n"
     )
 
@@ -381,7 +380,7 @@ def rl_vs_sft(doc: dict[str, Any]) -> str:
         f, l2 = v["figures"], v["vs_baseline"]["l2_m"]
         baseline = name == report["baseline"]
         per_seed = "—" if baseline else " / ".join(pm_cell(s) for s in l2["per_seed"])
-        robust = "" if baseline or l2["robust"] is None else "yes" if l2["robust"] else "no"
+        robust = "" if baseline else robust_cell(l2)
         rows.append(
             f"| `{name}` | {num_cell(f['l2_avg'])} | {'plateau model' if baseline else pm_cell(l2)} | "
             f"{per_seed} | {robust} | {num_cell(f['train_steps'], '.0f')} | {num_cell(f['train_s'], '.0f')} |"

@@ -424,8 +424,7 @@ def contrast_table(report: dict[str, Any]) -> str:
     ]
     for name, c in report["contrasts"].items():
         l2 = c["l2_m"]
-        call = "" if l2["mean"] is None else arrow(l2["mean"]) if c["significant"] else "≈"
-        robust = "" if l2.get("robust") is None else "yes" if l2["robust"] else "no"
+        call, robust = call_cell(l2, c["significant"]), robust_cell(l2)
         per_seed = " / ".join(pm_cell(s) for s in l2["per_seed"])
         lines.append(
             f"| {name} | {c['a']} | {c['b']} | {pm_cell(l2)} | {_ci(l2)} | {num_cell(l2.get('p_holm'), '.3g')} | "
@@ -438,8 +437,8 @@ def _cells(report: dict[str, Any], name: str, v: dict, several: bool) -> list[st
     f, d = v["figures"], v["vs_baseline"]
     l2 = d["l2_m"]
     baseline = name == report["baseline"]
-    ours = "" if baseline or l2["mean"] is None else arrow(l2["mean"]) if v["significant"] else "≈"
-    robust = "" if baseline or l2.get("robust") is None else "yes" if l2["robust"] else "no"
+    ours = "" if baseline else call_cell(l2, v["significant"])
+    robust = "" if baseline else robust_cell(l2)
     return [
         name, v["group"], *([str(len(_seeds(report, v)))] if several else []),
         *(num_cell(f[k]) for k in ("l2_1s", "l2_2s", "l2_3s", "l2_avg")),
@@ -494,6 +493,21 @@ def num_cell(value: float | None, spec: str = ".3f") -> str:
 def share_cell(value: float | None) -> str:
     """A share (0..1) as a whole percentage, or a dash (also tools/render_figures.py)."""
     return "–" if value is None else f"{value * 100:.0f} %"
+
+
+def call_cell(stat: dict, significant: bool | None) -> str:
+    """The "ours" cell: a significant difference's direction, ≈ for one within the noise,
+    blank where nothing was paired (also tools/render_figures.py)."""
+    if stat["mean"] is None:
+        return ""
+    return arrow(stat["mean"]) if significant else "≈"
+
+
+def robust_cell(stat: dict) -> str:
+    """The "robust" cell: "yes"/"no" over several seeds, blank for one seed (also
+    tools/render_figures.py)."""
+    robust = stat.get("robust")
+    return "" if robust is None else "yes" if robust else "no"
 
 
 def pm_cell(stat: dict, spec: str = ".3f") -> str:
